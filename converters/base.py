@@ -1,0 +1,91 @@
+"""The small interface every dataset converter implements.
+
+A converter knows one raw layout. It lists the raw sequences cheaply (:meth:`Converter.sequences`) and reads one
+at a time (:meth:`Converter.read`) into a :class:`unihumotion.sequence.Sequence` at the source rate. Everything
+else (fps resampling, the Arrow table, shards, windows, manifest, atomic writes, workers, sharding across
+machines) is done by the core in :mod:`unihumotion.convert`, the same way for every dataset.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+from unihumotion.errors import UnihumotionError
+from unihumotion.sequence import Sequence
+
+
+@dataclass(frozen=True)
+class ConverterOption:
+    """A converter-specific command-line option (``--name``), declared as data so the CLI can build it."""
+
+    name: str
+    kind: str  # "path", "str", "float", "int", "flag", "choice"
+    default: Any = None
+    help: str = ""
+    choices: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, order=True)
+class SequenceRef:
+    """Where one raw sequence lives: its split, a unique name, the file, and a key inside the file if any."""
+
+    split: str
+    name: str
+    path: str
+    key: str | int | None = None
+
+
+class Converter(ABC):
+    """Base class of all converters. Subclasses set the class attributes and implement two methods."""
+
+    name: ClassVar[str]
+    """Registry name, also the ``dataset`` column (``trajnetpp``)."""
+    title: ClassVar[str]
+    """Human name (``Trajnet++``)."""
+    source_fps: ClassVar[str]
+    """The source rate as documentation (the exact rate travels on each Sequence)."""
+    raw_layout: ClassVar[str]
+    """The expected raw directory tree, shown in docs/datasets.md and ``unihumotion list``."""
+    source_unit: ClassVar[str] = "m"
+    """Unit of the raw coordinates (recorded in the manifest)."""
+    options: ClassVar[tuple[ConverterOption, ...]] = ()
+
+    def __init__(self, raw: str | Path, **options: Any):
+        self.raw = Path(raw)
+        if not self.raw.exists():
+            raise UnihumotionError("raw data not found", self.raw)
+        known = {o.name: o for o in self.options}
+        unknown = set(options) - set(known)
+        if unknown:
+            raise UnihumotionError(f"{self.name}: unknown option(s) {', '.join(sorted(unknown))}")
+        self.opts: dict[str, Any] = {n: options.get(n, o.default) for n, o in known.items()}
+
+    @abstractmethod
+    def sequences(self) -> list[SequenceRef]:
+        """All raw sequences under ``self.raw``, in a deterministic order, without reading them whole.
+
+        Raise :class:`unihumotion.errors.FormatError` (naming the folder) when nothing is found.
+        """
+
+    @abstractmethod
+    def read(self, ref: SequenceRef) -> Sequence:
+        """Read one sequence. Use ``ref.split`` for the split (the core may have overridden it).
+
+        Raise :class:`unihumotion.errors.FormatError` naming the file and line or record on bad input.
+        """
+
+    @classmethod
+    @abstractmethod
+    def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1) -> None:
+        """Write a synthetic raw dataset in the official layout under ``raw``.
+
+        ``size`` scales the amount of data (roughly the number of sequences); the result is deterministic
+        for a given seed.
+        """
+
+    def manifest_info(self) -> dict[str, Any]:
+        """Extra facts for the manifest's dataset entry (source unit, layout variant, ...)."""
+        return {"source_unit": self.source_unit}

@@ -1,0 +1,1 @@
+"""Multi-Transmotion: a pre-trained transformer for multimodal human motion prediction."""

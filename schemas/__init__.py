@@ -1,0 +1,1 @@
+"""Versioned schema files of the unified human motion data framework (data only)."""

@@ -1,0 +1,306 @@
+"""Load the versioned schema file, the one source of truth for names, joints, modalities and frame settings.
+
+Everything the code knows about the unified format comes from ``schemas/unihumotion-<major>.<minor>.json``;
+this module only turns that file into typed, validated objects.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from fractions import Fraction
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+
+from .errors import SchemaVersionError, UnihumotionError
+
+SCHEMA_FILE = "unihumotion-1.0.json"
+
+_ARROW_TYPES = {"string": pa.string(), "int64": pa.int64(), "float64": pa.float64(), "float32": pa.float32()}
+
+
+def exact_fps(fps: float | Fraction | int, what: str = "fps") -> Fraction:
+    """A frame rate as an exact fraction: 59.9999 becomes 60, 29.97 stays 2997/100, 30000/1001 stays exact."""
+    if isinstance(fps, Fraction):
+        value = fps
+    else:
+        if not float(fps) > 0 or float(fps) != float(fps) or float(fps) == float("inf"):
+            raise UnihumotionError(f"{what} must be a positive finite number, got {fps!r}")
+        value = Fraction(float(fps)).limit_denominator(1001)
+        if abs(float(value) - float(fps)) > 1e-3 * max(1.0, float(fps)):
+            raise UnihumotionError(f"{what} {fps!r} is not close to a ratio of small integers")
+    if value <= 0:
+        raise UnihumotionError(f"{what} must be positive, got {fps!r}")
+    return value
+
+
+def fps_label(fps: Fraction | float) -> str:
+    """Human-readable fps: 2.5, 25, 29.97."""
+    f = float(fps)
+    return f"{f:g}"
+
+
+@dataclass(frozen=True)
+class Modality:
+    name: str
+    shape: tuple[int, ...]
+    components: tuple[str, ...]
+    unit: str
+    dtype: str
+    description: str
+    auxiliary: bool = False
+    angle_components: tuple[str, ...] = ()
+
+    @property
+    def size(self) -> int:
+        """Number of scalars per row (39 x 3 = 117 for pose3d)."""
+        n = 1
+        for s in self.shape:
+            n *= s
+        return n
+
+    @property
+    def angle_indices(self) -> tuple[int, ...]:
+        """Flat indices of angle components (unwrapped before interpolation)."""
+        return tuple(self.components.index(c) for c in self.angle_components)
+
+    def arrow_type(self) -> pa.DataType:
+        return pa.list_(pa.field("item", _ARROW_TYPES[self.dtype]), self.size)
+
+
+@dataclass(frozen=True)
+class FrameSetting:
+    """Observation and prediction horizons in seconds at a window frame rate."""
+
+    name: str
+    obs_seconds: float
+    pred_seconds: float
+    fps: Fraction
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        for what, seconds in (("observation", self.obs_seconds), ("prediction", self.pred_seconds)):
+            frames = Fraction(seconds).limit_denominator(1000) * self.fps
+            if frames.denominator != 1 or frames <= 0:
+                raise UnihumotionError(
+                    f"frame setting {self.name!r}: {what} of {seconds} s at {fps_label(self.fps)} fps "
+                    "is not a whole, positive number of frames"
+                )
+
+    @property
+    def obs_frames(self) -> int:
+        return int(Fraction(self.obs_seconds).limit_denominator(1000) * self.fps)
+
+    @property
+    def pred_frames(self) -> int:
+        return int(Fraction(self.pred_seconds).limit_denominator(1000) * self.fps)
+
+    def step_at(self, track_fps: Fraction) -> int:
+        """Track frames between two window frames; refuses a setting that needs a finer track fps."""
+        ratio = Fraction(track_fps) / self.fps
+        if ratio.denominator != 1:
+            raise UnihumotionError(
+                f"frame setting {self.name!r} needs windows at {fps_label(self.fps)} fps, which does not divide "
+                f"the track rate of {fps_label(track_fps)} fps: convert again with --fps {fps_label(_lcm(track_fps, self.fps))}"
+            )
+        return int(ratio)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "obs_seconds": self.obs_seconds,
+            "pred_seconds": self.pred_seconds,
+            "fps": float(self.fps),
+            "obs_frames": self.obs_frames,
+            "pred_frames": self.pred_frames,
+        }
+
+
+def _lcm(a: Fraction, b: Fraction) -> Fraction:
+    """Least common multiple of two rational rates (the smallest rate both divide)."""
+    from math import gcd, lcm
+
+    a, b = Fraction(a), Fraction(b)
+    return Fraction(lcm(a.numerator, b.numerator), gcd(a.denominator, b.denominator))
+
+
+@dataclass(frozen=True)
+class Convention:
+    """A source keypoint convention: ordered joint names and the map into the unified joints."""
+
+    name: str
+    joints: tuple[str, ...]
+    parents: tuple[int, ...] | None
+    to_unified: tuple[int | None, ...]  # unified joint i <- source joint to_unified[i]
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    name: str
+    title: str
+    real: str
+    default_fps: Fraction
+    settings: tuple[str, ...]
+    splits: tuple[str, ...]
+    convention: str | None
+    bone_tolerance: float | None
+
+
+@dataclass(frozen=True)
+class AgentType:
+    name: str
+    max_speed_mps: float
+    description: str
+
+
+@dataclass(frozen=True)
+class Schema:
+    version: str
+    raw: dict[str, Any] = field(repr=False)
+    joints: tuple[str, ...]
+    modalities: dict[str, Modality]
+    frame_settings: dict[str, FrameSetting]
+    datasets: dict[str, DatasetSpec]
+    conventions: dict[str, Convention]
+    agent_types: dict[str, AgentType]
+    bones: tuple[tuple[int, int, bool], ...]
+    key_columns: tuple[tuple[str, str], ...]
+    window_columns: tuple[tuple[str, str], ...]
+    max_fps: int
+    table1_order: tuple[str, ...]
+
+    @property
+    def major(self) -> int:
+        return int(self.version.split(".")[0])
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.joints)
+
+    def joint_index(self, name: str) -> int:
+        return self.joints.index(name)
+
+    def modality(self, name: str) -> Modality:
+        try:
+            return self.modalities[name]
+        except KeyError:
+            raise UnihumotionError(f"unknown modality {name!r}; known: {', '.join(self.modalities)}") from None
+
+    def frame_setting(self, name: str) -> FrameSetting:
+        try:
+            return self.frame_settings[name]
+        except KeyError:
+            raise UnihumotionError(
+                f"unknown frame setting {name!r}; known: {', '.join(self.frame_settings)}"
+            ) from None
+
+    def dataset(self, name: str) -> DatasetSpec | None:
+        return self.datasets.get(name)
+
+    def track_arrow_schema(self) -> pa.Schema:
+        fields = [pa.field(n, _ARROW_TYPES[t], nullable=False) for n, t in self.key_columns]
+        fields += [pa.field(m.name, m.arrow_type(), nullable=True) for m in self.modalities.values()]
+        return pa.schema(fields, metadata={b"unihumotion.schema_version": self.version.encode()})
+
+    def window_arrow_schema(self) -> pa.Schema:
+        fields = [pa.field(n, _ARROW_TYPES[t], nullable=False) for n, t in self.window_columns]
+        return pa.schema(fields, metadata={b"unihumotion.schema_version": self.version.encode()})
+
+
+def _build(raw: dict[str, Any], origin: str) -> Schema:
+    try:
+        version = raw["schema_version"]
+        joints = tuple(j["name"] for j in sorted(raw["joints"], key=lambda j: j["id"]))
+        if [j["id"] for j in sorted(raw["joints"], key=lambda j: j["id"])] != list(range(len(joints))):
+            raise UnihumotionError("joint ids must be 0..N-1", origin)
+        modalities = {
+            name: Modality(
+                name=name,
+                shape=tuple(m["shape"]),
+                components=tuple(m["components"]),
+                unit=m["unit"],
+                dtype=m["dtype"],
+                description=m.get("description", ""),
+                auxiliary=bool(m.get("auxiliary", False)),
+                angle_components=tuple(m.get("angle_components", ())),
+            )
+            for name, m in raw["modalities"].items()
+        }
+        settings = {
+            name: FrameSetting(name, float(s["obs_seconds"]), float(s["pred_seconds"]), exact_fps(s["fps"]),
+                               s.get("description", ""))
+            for name, s in raw["frame_settings"].items()
+        }
+        conventions = {}
+        for name, c in raw["conventions"].items():
+            to_unified = tuple(c["to_unified"])
+            if len(to_unified) != len(joints):
+                raise UnihumotionError(f"convention {name!r}: to_unified must list {len(joints)} entries", origin)
+            conventions[name] = Convention(name, tuple(c["joints"]), None if c["parents"] is None else tuple(c["parents"]),
+                                           to_unified, c.get("description", ""))
+        datasets = {
+            name: DatasetSpec(name, d["title"], d["real"], exact_fps(d["default_fps"]), tuple(d["settings"]),
+                              tuple(d["splits"]), d["convention"], d["bone_tolerance"])
+            for name, d in raw["datasets"].items()
+        }
+        for d in datasets.values():
+            for s in d.settings:
+                if s not in settings:
+                    raise UnihumotionError(f"dataset {d.name!r} names unknown frame setting {s!r}", origin)
+        agent_types = {n: AgentType(n, float(a["max_speed_mps"]), a.get("description", ""))
+                       for n, a in raw["agent_types"].items()}
+        bones = tuple((joints.index(b["joints"][0]), joints.index(b["joints"][1]), bool(b["rigid"])) for b in raw["bones"])
+        return Schema(
+            version=version,
+            raw=raw,
+            joints=joints,
+            modalities=modalities,
+            frame_settings=settings,
+            datasets=datasets,
+            conventions=conventions,
+            agent_types=agent_types,
+            bones=bones,
+            key_columns=tuple((c["name"], c["dtype"]) for c in raw["key_columns"]),
+            window_columns=tuple((c["name"], c["dtype"]) for c in raw["window_columns"]),
+            max_fps=int(raw["max_fps"]),
+            table1_order=tuple(raw.get("table1_order", datasets)),
+        )
+    except (KeyError, TypeError, ValueError) as err:
+        raise UnihumotionError(f"malformed schema file: {err!r}", origin) from None
+
+
+@cache
+def get_schema() -> Schema:
+    """The schema this version of the code writes (cached)."""
+    text = resources.files("schemas").joinpath(SCHEMA_FILE).read_text(encoding="utf-8")
+    return _build(json.loads(text), SCHEMA_FILE)
+
+
+def load_schema(path: str | Path) -> Schema:
+    """Load a schema file from a path (for tools and tests)."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as err:
+        raise UnihumotionError(f"cannot read schema: {err}", path) from None
+    return _build(raw, str(path))
+
+
+def check_version(found: str, where: str | Path) -> None:
+    """Refuse data of another major version with a message that says how to fix it."""
+    current = get_schema().version
+    try:
+        major = int(str(found).split(".")[0])
+    except ValueError:
+        raise SchemaVersionError(f"unreadable schema_version {found!r}", where) from None
+    if major != get_schema().major:
+        raise SchemaVersionError(
+            f"written with schema {found}, this unihumotion reads schema {current}: convert the raw data again "
+            f"with this version (`unihumotion convert DATASET RAW OUT --overwrite`), or install a unihumotion "
+            f"release that reads schema {major}.x",
+            where,
+        )

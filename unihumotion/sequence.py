@@ -1,0 +1,78 @@
+"""In-memory form of one converted sequence, as converters hand it to the core (before resampling).
+
+A converter reads one raw sequence and returns a :class:`Sequence`: its agents, each with integer source sample
+indices (0 = the first source frame of the sequence) and, per modality, an array of rows at those samples. The core
+resamples to the target fps, builds the Arrow track table and writes the shards; converters never touch files
+of the output.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import numpy as np
+
+from .errors import UnihumotionError
+from .schema import exact_fps, get_schema
+
+
+@dataclass
+class AgentTrack:
+    """One agent of a sequence at the source sampling rate.
+
+    ``frames``: int64 (T,) strictly increasing source sample indices.
+    ``data``: modality name -> float array of shape (T, *modality.shape) (or (T, size)); a row that is all NaN,
+    or False in ``present[name]``, means the agent does not have that modality on that frame.
+    """
+
+    agent: int
+    agent_type: str
+    frames: np.ndarray
+    data: dict[str, np.ndarray]
+    present: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        schema = get_schema()
+        self.frames = np.asarray(self.frames, dtype=np.int64)
+        t = len(self.frames)
+        if self.frames.ndim != 1:
+            raise UnihumotionError(f"agent {self.agent}: frames must be one-dimensional")
+        if t > 1 and not np.all(np.diff(self.frames) > 0):
+            raise UnihumotionError(f"agent {self.agent}: frames must be strictly increasing")
+        if self.agent_type not in schema.agent_types:
+            raise UnihumotionError(f"agent {self.agent}: unknown agent type {self.agent_type!r}")
+        flat: dict[str, np.ndarray] = {}
+        for name, values in self.data.items():
+            mod = schema.modality(name)
+            arr = np.asarray(values, dtype=np.float32)
+            if arr.shape[:1] != (t,) or int(np.prod(arr.shape[1:])) != mod.size:
+                raise UnihumotionError(
+                    f"agent {self.agent}: {name} has shape {arr.shape}, expected ({t}, {', '.join(map(str, mod.shape))})"
+                )
+            flat[name] = arr.reshape(t, mod.size)
+        self.data = flat
+        for name, arr in flat.items():
+            mask = self.present.get(name)
+            mask = ~np.all(np.isnan(arr), axis=1) if mask is None else np.asarray(mask, dtype=bool)
+            if mask.shape != (t,):
+                raise UnihumotionError(f"agent {self.agent}: present[{name!r}] must have shape ({t},)")
+            self.present[name] = mask
+
+
+@dataclass
+class Sequence:
+    """One sequence (scene, clip, motion or sample) of a dataset, at its source sampling rate."""
+
+    dataset: str
+    split: str
+    name: str
+    source_fps: Fraction | float
+    agents: list[AgentTrack]
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.source_fps = exact_fps(self.source_fps, f"sequence {self.name}: source fps")
+        ids = [a.agent for a in self.agents]
+        if len(set(ids)) != len(ids):
+            raise UnihumotionError(f"sequence {self.name}: agent ids are not unique")
