@@ -410,3 +410,56 @@ def bbox2d_from_points(uv: np.ndarray) -> np.ndarray:
         out[ok, 0:2] = lo
         out[ok, 2:4] = hi - lo
     return out
+
+
+def body_modalities(pose3d: np.ndarray) -> dict[str, np.ndarray]:
+    """``pose3d``, ``traj`` and ``bbox3d`` rows from unified ``(T, 39, 3)`` z-up world joints in metres.
+
+    ``traj`` is the pelvis projected on the ground; ``bbox3d`` is the tight box around the joints aligned with the
+    heading from the hips (:func:`heading_from_hips`, facing = (left_hip - right_hip) x z).
+    """
+    from .schema import get_schema
+
+    schema = get_schema()
+    pose3d = np.asarray(pose3d, dtype=np.float64)
+    pelvis = pose3d[:, schema.joint_index("pelvis")]
+    yaw = heading_from_hips(pose3d[:, schema.joint_index("left_hip")], pose3d[:, schema.joint_index("right_hip")])
+    return {"pose3d": pose3d, "traj": ground_traj(pelvis), "bbox3d": bbox3d_from_joints(pose3d, yaw)}
+
+
+def walking_gait(n: int, fps: float, rng: np.random.Generator, speed: float | None = None) -> dict[str, np.ndarray]:
+    """Joint angles (radians) and a ground path for ``n`` frames of a synthetic walk (for fixture generators).
+
+    The cadence follows the speed (stride length about 0.75 m * sqrt(height), here ~0.72 m per step, so about
+    1.7 steps/s at 1.2 m/s). Returns ``phase`` (gait cycle angle), ``hip_l``/``hip_r`` (flexion, + = forward),
+    ``knee_l``/``knee_r`` (flexion >= 0), ``shoulder_l``/``shoulder_r`` (swing, + = forward, opposite the same-side
+    hip), ``elbow_l``/``elbow_r`` (flexion >= 0), ``bob`` (pelvis vertical offset, m), ``heading`` (rad about the
+    up axis) and ``xy`` (n, 2) the pelvis ground path in metres, moving along the heading at ``speed``.
+    """
+    speed = float(rng.uniform(1.0, 1.4)) if speed is None else float(speed)
+    step_len = 0.72
+    cycle_hz = speed / (2 * step_len)
+    t = np.arange(n) / float(fps)
+    phase = 2 * np.pi * cycle_hz * t + rng.uniform(0, 2 * np.pi)
+    hip_amp = rng.uniform(0.35, 0.45)
+    out = {
+        "phase": phase,
+        "hip_l": hip_amp * np.sin(phase) + 0.05,
+        "hip_r": hip_amp * np.sin(phase + np.pi) + 0.05,
+        "knee_l": 0.6 * np.clip(np.sin(phase - 1.2), 0, None) + 0.08,
+        "knee_r": 0.6 * np.clip(np.sin(phase + np.pi - 1.2), 0, None) + 0.08,
+        "shoulder_l": 0.3 * np.sin(phase + np.pi),
+        "shoulder_r": 0.3 * np.sin(phase),
+        "elbow_l": 0.25 + 0.15 * np.sin(phase + np.pi),
+        "elbow_r": 0.25 + 0.15 * np.sin(phase),
+        "bob": 0.02 * np.cos(2 * phase),
+    }
+    turn_rate = rng.uniform(-0.15, 0.15)  # rad/s, a gentle curve
+    heading = rng.uniform(-np.pi, np.pi) + turn_rate * t
+    step = speed / float(fps)
+    xy = np.cumsum(np.stack([np.cos(heading), np.sin(heading)], axis=1) * step, axis=0) - np.array(
+        [np.cos(heading[0]), np.sin(heading[0])]) * step + rng.uniform(-2, 2, size=2)
+    out["heading"] = heading
+    out["xy"] = xy
+    out["speed"] = np.full(n, speed)
+    return out
