@@ -54,6 +54,7 @@ BALL_DIAMETER = 0.24
 COURT_LENGTH_FT, COURT_WIDTH_FT = 94.0, 50.0
 _LED = re.compile(r"^nba_(train|test).*\.npy$")
 _MAX_ABS_FT = 1e4
+_IGNORED = {"UNIHUMOTION_SYNTHETIC.json"}  # the core's synthetic-data marker
 
 
 def _open_npy(path: Path) -> np.ndarray:
@@ -117,7 +118,8 @@ class NbaConverter(Converter):
 
     # ------------------------------------------------------------------ listing
     def sequences(self) -> list[SequenceRef]:
-        files = sorted(p for p in self.raw.rglob("*") if p.is_file() and p.suffix in (".npy", ".json"))
+        files = sorted(p for p in self.raw.rglob("*") if p.is_file() and p.suffix in (".npy", ".json")
+                       and p.name not in _IGNORED and not p.name.startswith("."))
         refs: list[SequenceRef] = []
         train_n, val_n, test_n = (int(self._opt(k)) for k in ("train-count", "val-count", "test-count"))
         for p in files:
