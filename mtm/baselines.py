@@ -1,0 +1,47 @@
+"""Non-learned floors in the same harness as the model: constant velocity (trajectory), zero velocity (pose)."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from .data import Batch
+
+
+class ConstantVelocity(nn.Module):
+    """Trajectory: the last observed step, rolled forward (K = 1). Pose: zero velocity (the last observed pose).
+
+    Works in the ego-centred frame of a Batch: the last observed position is the origin, and in both pose
+    representations the last observed value is the prediction (displacement 0, or the last root-relative pose).
+    """
+
+    def __init__(self, predict_pose: bool = True):
+        super().__init__()
+        self.predict_pose = predict_pose
+
+    def forward(self, b: Batch, inputs: object = None) -> dict[str, Tensor]:
+        x, ok = b.x["traj"][:, 0], b.valid["traj"][:, 0]  # (B, To, 2), (B, To)
+        B, To = ok.shape
+        t = torch.arange(To, device=ok.device)
+        idx = torch.where(ok, t, -1)
+        last = idx.max(1).values  # (B,)
+        prev = torch.where(ok & (t[None] < last[:, None]), t, -1).max(1).values
+        gather = lambda i: x[torch.arange(B), i.clamp(min=0)]  # noqa: E731
+        p_last, p_prev = gather(last), gather(prev)
+        gap = (last - prev).clamp(min=1).to(x.dtype)[:, None]
+        v = torch.where((prev >= 0)[:, None], (p_last - p_prev) / gap, torch.zeros_like(p_last))  # per frame
+        steps = torch.arange(1, b.pred_frames + 1, device=x.device, dtype=x.dtype) + (To - 1 - last).to(x.dtype)[:, None]
+        traj = p_last[:, None] + steps[..., None] * v[:, None]  # (B, Tp, 2)
+        out = {"traj": traj[:, :, None, :], "scores": torch.zeros(B, 1, device=x.device)}
+        if self.predict_pose and b.pose_pred_frames > 0 and "pose3d" in b.x:
+            px, pok = b.x["pose3d"][:, 0], b.valid["pose3d"][:, 0]  # (B, Tpo, J, 3)
+            Tpo = pok.shape[1]
+            tt = torch.arange(Tpo, device=px.device)[None, :, None]
+            li = torch.where(pok, tt, -1).max(1).values  # (B, J) last valid frame per joint
+            lastpose = torch.take_along_dim(px, li.clamp(min=0)[:, None, :, None], dim=1)[:, 0]  # (B, J, 3)
+            out["pose"] = lastpose[:, None].expand(B, b.pose_pred_frames, *lastpose.shape[1:])
+            out["pose_valid"] = (li >= 0)[:, None].expand(B, b.pose_pred_frames, -1)
+        return out
+
+
+BASELINES = {"cv": ConstantVelocity, "zero-velocity": ConstantVelocity}

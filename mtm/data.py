@@ -1,0 +1,287 @@
+"""From reader windows to model tensors: neighbour selection, normalisation, and batch plans.
+
+Data come only through ``unihumotion.open(OUT)``: a ``WindowSet.batch(indices)`` gives raw world coordinates with
+NaN where absent. Here we:
+  * keep the ego and up to N neighbours, nearest by distance over the OBSERVED frames only;
+  * translate everything so the ego's last observed position is the origin, optionally rotate about z;
+  * express pose as per-joint displacement since the last observation (as the reference) or root-relative;
+  * turn NaN into (zero value, False validity) pairs; the model drops invalid tokens.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .config import Config
+
+OBS_MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
+
+
+@dataclass
+class Batch:
+    """Model input for B scenes of A agent slots (agent 0 = ego), all in the ego-centred frame."""
+
+    fps: float
+    obs_frames: int
+    pred_frames: int
+    pose_obs_frames: int  # the last Tpo observed frames carry pose tokens
+    pose_pred_frames: int  # the first Tpp future frames are predicted for pose
+    agent_mask: Tensor  # (B, A) bool
+    x: dict[str, Tensor]  # observed inputs, zeros where invalid: traj (B,A,To,2), pose3d (B,A,Tpo,J,3), ...
+    valid: dict[str, Tensor]  # (B,A,To) for traj/boxes, (B,A,Tpo,J) for pose
+    y_traj: Tensor  # (B, Tp, 2) ego future
+    y_traj_valid: Tensor  # (B, Tp)
+    y_pose: Tensor  # (B, Tpp, J, 3) ego future pose, in the chosen pose representation
+    y_pose_valid: Tensor  # (B, Tpp, J)
+    origin: Tensor  # (B, 2) world position of the new origin
+    angle: Tensor  # (B,) rotation applied about z (radians)
+    pose_ref: Tensor  # (B, J, 3) world pose the ego's displacement is counted from (NaN if none)
+    meta: dict[str, Any] = field(default_factory=dict)  # dataset, split, setting, sequence, ego, start_frame
+
+    @property
+    def size(self) -> int:
+        return int(self.agent_mask.shape[0])
+
+    def to(self, device: torch.device | str) -> Batch:
+        mv = lambda t: t.to(device, non_blocking=True)  # noqa: E731
+        return Batch(self.fps, self.obs_frames, self.pred_frames, self.pose_obs_frames, self.pose_pred_frames,
+                     mv(self.agent_mask), {k: mv(v) for k, v in self.x.items()}, {k: mv(v) for k, v in self.valid.items()},
+                     mv(self.y_traj), mv(self.y_traj_valid), mv(self.y_pose), mv(self.y_pose_valid), mv(self.origin),
+                     mv(self.angle), mv(self.pose_ref), self.meta)
+
+
+def select_neighbours(traj: np.ndarray, ok: np.ndarray, agent_mask: np.ndarray, obs: int, n: int) -> np.ndarray:
+    """Agent slots to keep, (W, 1 + n') with -1 padding: the ego, then up to n others ranked by their minimum
+    distance to the ego over the observed frames (frames where both are seen); never looks at the future."""
+    W, A = agent_mask.shape
+    d = np.linalg.norm(traj[:, :, :obs] - traj[:, :1, :obs], axis=-1)  # (W, A, obs)
+    both = ok[:, :, :obs] & ok[:, :1, :obs]
+    dist = np.where(both, d, np.inf).min(axis=2, initial=np.inf)  # (W, A)
+    dist[:, 0] = -1.0
+    dist[~agent_mask] = np.inf
+    order = np.argsort(dist, axis=1, kind="stable")[:, : 1 + n]
+    keep = np.take_along_axis(dist, order, 1) < np.inf
+    keep[:, 0] = True
+    width = int(keep.sum(1).max())
+    return np.where(keep, order, -1)[:, :width]
+
+
+def _take(a: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    """Gather agent slots sel (W, A') from a (W, A, ...); -1 gives NaN / False."""
+    idx = np.maximum(sel, 0).reshape(sel.shape + (1,) * (a.ndim - 2))
+    out = np.take_along_axis(a, idx, 1)
+    pad = (sel < 0).reshape(idx.shape)
+    return np.where(pad, False if a.dtype == bool else np.nan, out)
+
+
+def _last_valid(x: np.ndarray, ok: np.ndarray, obs: int) -> np.ndarray:
+    """Value at each track's last valid observed frame; x (W,A,T,...,C), ok (W,A,T,...) -> (W,A,1,...,C), NaN if none."""
+    o = ok[:, :, :obs]
+    t = obs - 1 - np.argmax(o[:, :, ::-1], axis=2)  # (W, A, ...)
+    val = np.take_along_axis(x[:, :, :obs], t[:, :, None, ..., None], 2)
+    return np.where(o.any(2)[:, :, None, ..., None], val, np.nan)
+
+
+def _rotate(xy: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Rotate (..., 2+) about z by per-window angles; c, s are (W,) and broadcast from the front."""
+    shape = (-1,) + (1,) * (xy.ndim - 2)
+    c, s = c.reshape(shape), s.reshape(shape)
+    out = xy.copy()
+    out[..., 0] = c * xy[..., 0] - s * xy[..., 1]
+    out[..., 1] = s * xy[..., 0] + c * xy[..., 1]
+    return out
+
+
+def pose_frames(cfg: Config, fps: float, obs: int, pred: int) -> tuple[int, int]:
+    m = cfg.model
+    tpo = obs if m.pose_obs_seconds <= 0 else min(obs, max(1, round(m.pose_obs_seconds * fps)))
+    tpp = pred if m.pose_pred_seconds <= 0 else min(pred, max(1, round(m.pose_pred_seconds * fps)))
+    return tpo, tpp
+
+
+def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generator | None = None,
+            modalities: Sequence[str] | None = None) -> Batch:
+    """WindowBatch (reader) -> Batch. ``rng`` drives the random rotation (training only)."""
+    t = cfg.train
+    To, Tp, fps = int(wb.obs_frames), int(wb.pred_frames), float(wb.fps)
+    mods = [m for m in (modalities or cfg.model.modalities) if m in wb.data]
+    raw = {m: np.asarray(wb.data[m], dtype=np.float32) for m in mods}
+    ok = {}
+    for m in mods:
+        finite = np.isfinite(raw[m])
+        ok[m] = np.asarray(wb.present[m], bool)[..., None] if raw[m].ndim == 5 else np.asarray(wb.present[m], bool)
+        ok[m] = ok[m] & (finite.all(-1))  # pose: per joint; others: all components
+    agent_mask = np.asarray(wb.agent_mask, bool)
+    W = agent_mask.shape[0]
+    traj_raw = raw["traj"] if "traj" in raw else np.full(agent_mask.shape + (To + Tp, 2), np.nan, np.float32)
+    traj_ok = ok.get("traj", np.zeros(agent_mask.shape + (To + Tp,), bool))
+    sel = select_neighbours(np.nan_to_num(traj_raw), traj_ok, agent_mask, To, t.neighbours)
+    raw = {m: _take(v, sel) for m, v in raw.items()}
+    ok = {m: _take(v, sel) for m, v in ok.items()}
+    amask = sel >= 0
+
+    # origin: the ego's last observed position (last valid observed one if the last frame is missing)
+    if "traj" in raw:
+        origin = _last_valid(raw["traj"][:, :1], ok["traj"][:, :1], To)[:, 0, 0]  # (W, 2)
+    else:
+        origin = np.full((W, 2), np.nan, np.float32)
+    origin = np.nan_to_num(origin).astype(np.float32)
+    angle = rng.uniform(0, 2 * math.pi, W) if (train and t.rotate and rng is not None) else np.zeros(W)
+    c, s = np.cos(angle).astype(np.float32), np.sin(angle).astype(np.float32)
+    rotating = bool(np.any(angle))
+
+    J = cfg.model.resolved().num_joints
+    norm: dict[str, np.ndarray] = {}
+    pose_ref = np.full((W, J, 3), np.nan, np.float32)
+    for m, v in raw.items():
+        v = v.copy()
+        if m == "traj":
+            v -= origin[:, None, None, :]
+            v = _rotate(v, c, s) if rotating else v
+        elif m == "bbox3d":
+            v[..., :2] -= origin[:, None, None, :]
+            if rotating:
+                v = _rotate(v, c, s)
+                v[..., 6] += angle.reshape(-1, 1, 1).astype(np.float32)
+        elif m == "bbox2d":
+            v = (v - _last_valid(v, ok[m], To)) * cfg.model.pixel_scale
+        elif m in ("pose3d", "pose2d"):
+            if t.pose_mode == "root_relative":
+                v = v - v[..., :1, :]
+                ok[m] = ok[m] & ok[m][..., :1]
+            else:
+                ref = _last_valid(v, ok[m], To)  # (W, A, 1, J, C)
+                if m == "pose3d":
+                    pose_ref = ref[:, 0, 0]
+                v = v - ref
+            if m == "pose2d":
+                v = v * cfg.model.pixel_scale
+            elif rotating:
+                v = _rotate(v, c, s)
+        ok[m] = ok[m] & np.isfinite(v).all(-1)
+        norm[m] = np.nan_to_num(v)
+
+    tpo, tpp = pose_frames(cfg, fps, To, Tp)
+    if "pose3d" not in norm or not cfg.model.predict_pose:
+        tpp = 0
+    x, valid = {}, {}
+    for m, v in norm.items():
+        lo = To - tpo if m in ("pose3d", "pose2d") else 0
+        x[m] = torch.from_numpy(np.ascontiguousarray(v[:, :, lo:To]))
+        valid[m] = torch.from_numpy(np.ascontiguousarray(ok[m][:, :, lo:To]))
+    if "traj" not in x:
+        x["traj"] = torch.zeros(W, amask.shape[1], To, 2)
+        valid["traj"] = torch.zeros(W, amask.shape[1], To, dtype=torch.bool)
+    y_traj = torch.from_numpy(norm["traj"][:, 0, To:].copy()) if "traj" in norm else torch.zeros(W, Tp, 2)
+    y_traj_ok = torch.from_numpy(ok["traj"][:, 0, To:].copy()) if "traj" in norm else torch.zeros(W, Tp, dtype=torch.bool)
+    if tpp > 0:
+        y_pose = torch.from_numpy(norm["pose3d"][:, 0, To:To + tpp].copy())
+        y_pose_ok = torch.from_numpy(ok["pose3d"][:, 0, To:To + tpp].copy())
+    else:
+        y_pose, y_pose_ok = torch.zeros(W, 0, J, 3), torch.zeros(W, 0, J, dtype=torch.bool)
+    meta = {k: getattr(wb, k, None) for k in ("dataset", "split", "setting", "sequence", "ego", "start_frame")}
+    return Batch(fps, To, Tp, tpo, tpp, torch.from_numpy(amask), x, valid, y_traj, y_traj_ok, y_pose, y_pose_ok,
+                 torch.from_numpy(origin), torch.from_numpy(angle.astype(np.float32)), torch.from_numpy(pose_ref), meta)
+
+
+# ---------------------------------------------------------------------------------------------- sources and plans
+@dataclass
+class Source:
+    dataset: str
+    split: str
+    setting: str
+    windows: Any  # unihumotion WindowSet (or anything with len() and .batch(indices, modalities=...))
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    @property
+    def name(self) -> str:
+        return f"{self.dataset}/{self.split}/{self.setting}"
+
+
+def open_sources(path: Any, split: str, datasets: Sequence[str] = (), setting: str = "") -> list[Source]:
+    """Every (dataset, setting) with windows in ``split``; raises ValueError naming what is there otherwise."""
+    import unihumotion
+
+    ds = unihumotion.open(path)
+    names = list(datasets) or list(ds.datasets)
+    unknown = [n for n in names if n not in ds.datasets]
+    if unknown:
+        raise ValueError(f"dataset(s) {', '.join(unknown)} not in {path}; it has {', '.join(ds.datasets) or 'none'}")
+    out = []
+    for name in names:
+        if split not in ds.splits(name):
+            continue
+        present = ds.settings(name, split)
+        for st in [setting] if setting else present:
+            if st not in present:
+                continue
+            ws = ds.windows(name, split, st)
+            if len(ws) > 0:
+                out.append(Source(name, split, st, ws))
+    return out
+
+
+class BatchPlan:
+    """Batches for one epoch over several sources, each batch from one source (one frame setting).
+
+    Each batch picks its source with probability proportional to the weights (default: source sizes), and takes the
+    next indices of that source's shuffled order. Reshuffled every epoch (``set_epoch``), deterministic from the seed,
+    and split across ranks: rank r takes batches r, r + world, ... of a list truncated to a multiple of world.
+    """
+
+    def __init__(self, sizes: Sequence[int], batch_size: int, seed: int = 0, weights: Sequence[float] = (),
+                 rank: int = 0, world: int = 1, shuffle: bool = True):
+        if not sizes or min(sizes) <= 0:
+            raise ValueError("a batch plan needs at least one non-empty source")
+        self.sizes, self.bs, self.seed = list(sizes), batch_size, seed
+        w = np.asarray(weights if len(weights) else sizes, float)
+        if w.sum() <= 0:
+            raise ValueError("sampling weights sum to zero")
+        self.p = w / w.sum()
+        self.rank, self.world, self.shuffle, self.epoch = rank, world, shuffle, 0
+        self.total = sum(math.ceil(n / batch_size) for n in self.sizes)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def batches(self) -> list[tuple[int, np.ndarray]]:
+        if not self.shuffle:
+            out = [(i, np.arange(j, min(j + self.bs, n))) for i, n in enumerate(self.sizes) for j in range(0, n, self.bs)]
+        else:
+            rng = np.random.default_rng([self.seed, self.epoch])
+            perms = [rng.permutation(n) for n in self.sizes]
+            cursor = [0] * len(self.sizes)
+            picks = rng.choice(len(self.sizes), size=self.total, p=self.p)
+            out = []
+            for i in picks:
+                n = self.sizes[i]
+                take = min(self.bs, n)
+                if cursor[i] + take > n:
+                    perms[i], cursor[i] = rng.permutation(n), 0
+                out.append((int(i), perms[i][cursor[i]:cursor[i] + take]))
+                cursor[i] += take
+        usable = len(out) - len(out) % self.world if len(out) >= self.world else len(out)
+        return out[:usable][self.rank::self.world]
+
+    def __len__(self) -> int:
+        return len(self.batches()) if not self.shuffle else (self.total - self.total % self.world) // self.world \
+            if self.total >= self.world else self.total
+
+    def __iter__(self) -> Iterator[tuple[int, np.ndarray]]:
+        return iter(self.batches())
+
+
+def load_batch(src: Source, idx: np.ndarray, cfg: Config, *, train: bool, rng: np.random.Generator | None = None,
+               modalities: Sequence[str] | None = None) -> Batch:
+    mods = tuple(modalities or cfg.model.modalities)
+    wb = src.windows.batch(np.asarray(idx), modalities=mods)
+    return prepare(wb, cfg, train=train, rng=rng, modalities=mods)

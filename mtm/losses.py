@@ -1,0 +1,43 @@
+"""Training losses: winner-takes-all over the K modes, cross-entropy on the mode scores, MPJPE on the ego's pose."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .config import TrainConfig
+from .data import Batch
+
+
+def mode_ade(traj: Tensor, y: Tensor, ok: Tensor) -> Tensor:
+    """Per-mode mean Euclidean error over valid future frames. traj (B,Tp,K,2), y (B,Tp,2), ok (B,Tp) -> (B,K)."""
+    err = torch.linalg.vector_norm(traj - y[:, :, None, :], dim=-1)  # (B, Tp, K)
+    okf = ok[..., None].to(err.dtype)
+    return (err * okf).sum(1) / okf.sum(1).clamp(min=1.0)
+
+
+def mpjpe(pose: Tensor, y: Tensor, ok: Tensor) -> Tensor:
+    """Mean per-joint position error over valid (sample, frame, joint) entries; 0 when none is valid."""
+    err = torch.linalg.vector_norm(pose - y, dim=-1)  # (B, Tpp, J)
+    okf = ok.to(err.dtype)
+    return (err * okf).sum() / okf.sum().clamp(min=1.0)
+
+
+def compute_loss(out: dict[str, Tensor], b: Batch, w: TrainConfig) -> tuple[Tensor, dict[str, float]]:
+    """Total loss and its parts. Samples without any valid future frame do not count."""
+    ade = mode_ade(out["traj"], b.y_traj, b.y_traj_valid)  # (B, K)
+    has = b.y_traj_valid.any(1)
+    best = ade.argmin(1)
+    n = has.sum().clamp(min=1)
+    wta = (ade.gather(1, best[:, None])[:, 0] * has).sum() / n
+    ce = (F.cross_entropy(out["scores"], best, reduction="none") * has).sum() / n
+    total = w.w_traj * wta + w.w_score * ce
+    parts = {"wta": float(wta.detach()), "ce": float(ce.detach())}
+    if "pose" in out and b.pose_pred_frames > 0:
+        ok = b.y_pose_valid & out["pose_valid"]
+        pj = mpjpe(out["pose"], b.y_pose, ok)
+        total = total + w.w_pose * pj
+        parts["mpjpe"] = float(pj.detach())
+    parts["loss"] = float(total.detach())
+    return total, parts
