@@ -70,9 +70,39 @@ class Sequence:
     source_fps: Fraction | float
     agents: list[AgentTrack]
     meta: dict = field(default_factory=dict)
+    annotation_step: int = 1
+    """Source frames between two annotated samples when frames index a video annotated sparsely (ETH obsmat:
+    every 6th frame of a 15 fps video); ``--max-gap`` counts annotated samples."""
 
     def __post_init__(self) -> None:
         self.source_fps = exact_fps(self.source_fps, f"sequence {self.name}: source fps")
         ids = [a.agent for a in self.agents]
         if len(set(ids)) != len(ids):
             raise UnihumotionError(f"sequence {self.name}: agent ids are not unique")
+
+
+def tracks_from_points(agent: np.ndarray, frame: np.ndarray, traj: np.ndarray, agent_type: str,
+                       path: str, lines: np.ndarray | None = None) -> list[AgentTrack]:
+    """Point rows (agent id, source sample index, x, y) in any order -> one AgentTrack per agent.
+
+    Exact duplicate rows are dropped; two different positions of one agent at one frame are an error naming
+    the file and line (``lines`` holds each row's line number).
+    """
+    from .errors import FormatError
+
+    agent, frame = np.asarray(agent, np.int64), np.asarray(frame, np.int64)
+    traj = np.asarray(traj, np.float64)
+    order = np.lexsort((frame, agent))
+    agent, frame, traj = agent[order], frame[order], traj[order]
+    same = (agent[1:] == agent[:-1]) & (frame[1:] == frame[:-1])
+    if same.any():
+        clash = np.flatnonzero(same & np.any(traj[1:] != traj[:-1], axis=1))
+        if len(clash):
+            k = clash[0] + 1
+            line = None if lines is None else int(np.asarray(lines)[order][k])
+            raise FormatError(f"agent {agent[k]} has two positions at frame {frame[k]}", path, line)
+        keep = np.concatenate([[True], ~same])
+        agent, frame, traj = agent[keep], frame[keep], traj[keep]
+    bounds = np.flatnonzero(agent[1:] != agent[:-1]) + 1
+    return [AgentTrack(int(a[0]), agent_type, f, {"traj": t})
+            for a, f, t in zip(np.split(agent, bounds), np.split(frame, bounds), np.split(traj, bounds))]

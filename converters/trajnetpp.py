@@ -1,0 +1,153 @@
+"""Trajnet++ ndjson (vita-epfl/trajnetplusplusdataset, trajnetplusplustools).
+
+Raw layout: a folder of ``.ndjson`` files, or the official tree with ``train/``, ``val/``, ``test/`` folders
+(any depth below them, e.g. ``train/real_data/``); the split comes from that folder, else ``--split``
+(default train). One file is one sequence, named by its file stem.
+
+Each line is a scene record ``{"scene": {"id", "p", "s", "e", "fps", "tag"}}`` or a track record
+``{"track": {"f", "p", "x", "y"}}``. The sampling rate is the scenes' ``fps`` (2.5); the frame step is
+``(e - s) / 20`` frame numbers (10 for ETH/UCY, 1 for L-CAS), so sample index = (f - first f) / step.
+
+Transform: none. x, y are already metres on the ground plane (z up). Modalities: traj only.
+Scene records (primary pedestrian, tags) are not copied: windows are rebuilt for every agent.
+"""
+
+from __future__ import annotations
+
+import json
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from unihumotion.errors import FormatError
+from unihumotion.schema import exact_fps
+from unihumotion.sequence import Sequence, tracks_from_points
+from unihumotion.synthetic import walking_crowd
+
+from .base import Converter, SequenceRef
+
+SPLIT_FOLDERS = ("train", "val", "test")
+
+
+def _split_of(path: Path, root: Path, default: str = "train") -> str:
+    parts = path.relative_to(root).parts[:-1]
+    for p in parts:
+        if p in SPLIT_FOLDERS:
+            return p
+    return default
+
+
+class TrajnetppConverter(Converter):
+    name = "trajnetpp"
+    title = "Trajnet++"
+    source_fps = "2.5 (the scene records' fps)"
+    source_unit = "m"
+    raw_layout = """\
+RAW/
+├── biwi_hotel.ndjson            # a flat folder of ndjson files: split from --split (default train)
+├── crowds_zara01.ndjson
+└── ...
+or the official tree:
+RAW/
+├── train/real_data/biwi_hotel.ndjson
+├── train/synth_data/orca_synth.ndjson
+├── val/...
+└── test/..."""
+
+    def sequences(self) -> list[SequenceRef]:
+        files = [self.raw] if self.raw.is_file() else sorted(self.raw.rglob("*.ndjson"))
+        root = self.raw.parent if self.raw.is_file() else self.raw
+        refs = [SequenceRef(_split_of(f, root), f.stem, str(f)) for f in files]
+        if not refs:
+            raise FormatError("no .ndjson files found", self.raw)
+        seen: set[tuple[str, str]] = set()
+        for r in refs:
+            if (r.split, r.name) in seen:
+                raise FormatError(f"two files named {r.name}.ndjson in split {r.split}", self.raw)
+            seen.add((r.split, r.name))
+        return refs
+
+    def read(self, ref: SequenceRef) -> Sequence:
+        path = Path(ref.path)
+        rows: list[tuple[int, int, float, float, int]] = []
+        fps_seen: set[float] = set()
+        steps: set[int] = set()
+        try:
+            fh = open(path, encoding="utf-8")
+        except OSError as err:
+            raise FormatError(f"cannot open: {err.strerror}", path) from None
+        with fh:
+            for lineno, line in enumerate(fh, 1):
+                if not line.strip():
+                    continue
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError as err:
+                    raise FormatError(f"malformed JSON ({err.msg})", path, lineno) from None
+                if not isinstance(rec, dict):
+                    raise FormatError("expected a scene or track record", path, lineno)
+                if "track" in rec:
+                    t = rec["track"]
+                    try:
+                        f, p, x, y = t["f"], t["p"], t["x"], t["y"]
+                    except (KeyError, TypeError):
+                        raise FormatError("track record needs f, p, x, y", path, lineno) from None
+                    if not all(isinstance(v, int) and not isinstance(v, bool) for v in (f, p)):
+                        raise FormatError("track f and p must be integers", path, lineno)
+                    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (x, y)):
+                        raise FormatError("track x and y must be numbers", path, lineno)
+                    if not (np.isfinite(x) and np.isfinite(y)):
+                        raise FormatError("track x or y is not finite", path, lineno)
+                    rows.append((p, f, float(x), float(y), lineno))
+                elif "scene" in rec:
+                    s = rec["scene"]
+                    try:
+                        start, end, fps = s["s"], s["e"], s["fps"]
+                        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (start, end, fps)):
+                            raise TypeError
+                    except (KeyError, TypeError):
+                        raise FormatError("scene record needs numeric s, e, fps", path, lineno) from None
+                    if not (fps > 0 and np.isfinite(fps)):
+                        raise FormatError(f"scene fps must be positive, got {fps}", path, lineno)
+                    fps_seen.add(float(fps))
+                    if (end - start) % 20 == 0 and end > start:
+                        steps.add(int((end - start) // 20))
+                else:
+                    raise FormatError("expected a scene or track record", path, lineno)
+        if not rows:
+            raise FormatError("no track records", path)
+        if len(fps_seen) > 1:
+            raise FormatError(f"inconsistent scene fps {sorted(fps_seen)}", path)
+        source_fps = exact_fps(fps_seen.pop(), f"{path}: scene fps") if fps_seen else Fraction(5, 2)
+        arr = np.array([(p, f) for p, f, _, _, _ in rows], dtype=np.int64)
+        frames = np.unique(arr[:, 1])
+        if len(steps) > 1:
+            raise FormatError(f"inconsistent frame steps {sorted(steps)} in scene records", path)
+        step = steps.pop() if steps else (int(np.gcd.reduce(np.diff(frames))) if len(frames) > 1 else 1)
+        f0 = int(frames.min())
+        off = (arr[:, 1] - f0) % step
+        if off.any():
+            bad = rows[int(np.flatnonzero(off)[0])]
+            raise FormatError(f"frame {bad[1]} is not on the {step}-frame grid starting at {f0}", path, bad[4])
+        agents = tracks_from_points(arr[:, 0], (arr[:, 1] - f0) // step, [(x, y) for _, _, x, y, _ in rows],
+                                    "pedestrian", str(path), np.array([r[4] for r in rows]))
+        return Sequence(self.name, ref.split, ref.name, source_fps, agents, meta={"frame_step": step})
+
+    @classmethod
+    def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1, frames: int = 600, agents: int = 24) -> None:
+        """``size`` files of ``frames`` samples at 2.5 fps (frame step 10), official record layout."""
+        raw.mkdir(parents=True, exist_ok=True)
+        for i in range(size):
+            tracks = walking_crowd(seed * 1000 + i, frames, 2.5, num_agents=agents)
+            lines, scene_id = [], 0
+            for tr in tracks:
+                for s in range(0, len(tr.frames) - 20, 2):
+                    lines.append({"scene": {"id": scene_id, "p": tr.agent, "s": int(tr.frames[s]) * 10,
+                                            "e": int(tr.frames[s + 20]) * 10, "fps": 2.5, "tag": [2, []]}})
+                    scene_id += 1
+            recs = sorted((int(f), tr.agent, x, y) for tr in tracks for f, (x, y) in zip(tr.frames, tr.xy))
+            lines += [{"track": {"f": f * 10, "p": p, "x": round(float(x), 2), "y": round(float(y), 2)}}
+                      for f, p, x, y in recs]
+            (raw / f"synth_crowd_{i:04d}.ndjson").write_text("".join(json.dumps(r) + "\n" for r in lines))
+

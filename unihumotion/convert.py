@@ -1,0 +1,461 @@
+"""The conversion pipeline shared by every converter: list, slice, read, resample, write, index, commit.
+
+A conversion stages its output in a temporary directory next to OUT (holding hard links to what OUT already
+has) and swaps it into place only at the end, so a conversion that fails or is killed leaves OUT as it was.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import shutil
+import signal
+from collections.abc import Iterator
+from fractions import Fraction
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+
+from converters.base import Converter, SequenceRef
+from converters.registry import get_converter
+
+from .errors import UnihumotionError
+from .manifest import DatasetEntry, Manifest, ShardEntry
+from .schema import exact_fps, fps_label, get_schema
+from .shards import (
+    MANIFEST,
+    TrackShardWriter,
+    read_track_shard,
+    sha256_file,
+    window_path,
+    write_parquet_atomic,
+)
+from .tables import sequence_table
+from .windows import window_table
+
+SYNTH_MARKER = "UNIHUMOTION_SYNTHETIC.json"
+"""Written by ``unihumotion synth`` at the root of a synthetic raw tree; conversions record it."""
+
+
+def parse_split_overrides(split: str | tuple[str, ...] | list[str] | None) -> tuple[str | None, dict[str, str]]:
+    """``--split test`` applies to every sequence; ``--split NAME=test`` to the sequences named NAME."""
+    if split is None:
+        return None, {}
+    items = [split] if isinstance(split, str) else list(split)
+    every, named = None, {}
+    for item in items:
+        for part in item.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            if "=" in part:
+                name, _, value = part.partition("=")
+                named[name.strip()] = value.strip()
+            else:
+                every = part
+    return every, named
+
+
+def apply_splits(refs: list[SequenceRef], split: str | tuple[str, ...] | None) -> list[SequenceRef]:
+    every, named = parse_split_overrides(split)
+    out = []
+    for r in refs:
+        new = named.get(r.name, every)
+        out.append(dataclasses.replace(r, split=new) if new else r)
+    unknown = set(named) - {r.name for r in refs}
+    if unknown:
+        raise UnihumotionError(f"--split names unknown sequence(s): {', '.join(sorted(unknown))}")
+    return sorted(out, key=lambda r: (r.split, r.name))
+
+
+def shard_slice(refs: list[SequenceRef], num_shards: int, shard_index: int) -> list[SequenceRef]:
+    """A deterministic contiguous 1/K slice of the sorted sequence list (merge keeps the global order)."""
+    if num_shards < 1 or not 0 <= shard_index < num_shards:
+        raise UnihumotionError(f"--shard-index must be in 0..{num_shards - 1}, got {shard_index}")
+    n = len(refs)
+    return refs[shard_index * n // num_shards:(shard_index + 1) * n // num_shards]
+
+
+# ---------------------------------------------------------------- staging (atomic output)
+
+
+@contextlib.contextmanager
+def staged_output(out: Path) -> Iterator[Path]:
+    """Yield a staging directory that starts as a hard-linked copy of ``out``; swap it in on success."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stage = out.parent / f".{out.name}.staging-{os.getpid()}"
+    if stage.exists():
+        shutil.rmtree(stage)
+    if out.exists():
+        if any(out.iterdir()) and not (out / MANIFEST).exists():
+            raise UnihumotionError("exists and is not a unihumotion dataset (no manifest.json); choose another OUT", out)
+
+        def link(src: str, dst: str) -> None:
+            try:
+                os.link(src, dst)
+            except OSError:
+                shutil.copy2(src, dst)
+
+        shutil.copytree(out, stage, copy_function=link)
+    else:
+        stage.mkdir()
+    try:
+        yield stage
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    old = out.parent / f".{out.name}.old-{os.getpid()}"
+    if out.exists():
+        os.replace(out, old)
+    os.replace(stage, out)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+# ---------------------------------------------------------------- workers
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(dataset: str, raw: str, options: dict[str, Any], target_fps: Fraction, max_gap: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _WORKER.update(conv=get_converter(dataset)(raw, **options), fps=target_fps, max_gap=max_gap)
+
+
+def _convert_one(ref: SequenceRef) -> tuple[bytes | None, str | None, float]:
+    """Read and resample one sequence; returns (Arrow IPC bytes, error message, source fps)."""
+    try:
+        seq = _WORKER["conv"].read(ref)
+        table = sequence_table(seq, _WORKER["fps"], _WORKER["max_gap"])
+    except UnihumotionError as err:
+        return None, str(err), 0.0
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema) as writer:
+        writer.write_table(table)
+    return sink.getvalue().to_pybytes(), None, float(seq.source_fps)
+
+
+def _tables(conv: Converter, dataset: str, raw: Path, options: dict[str, Any], refs: list[SequenceRef],
+            target_fps: Fraction, max_gap: int, workers: int) -> Iterator[tuple[pa.Table, float]]:
+    if workers <= 1:
+        for ref in refs:
+            seq = conv.read(ref)
+            yield sequence_table(seq, target_fps, max_gap), float(seq.source_fps)
+        return
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    with ctx.Pool(workers, _init_worker, (dataset, str(raw), options, target_fps, max_gap)) as pool:
+        for payload, error, fps in pool.imap(_convert_one, refs, chunksize=1):
+            if error is not None:
+                raise UnihumotionError(error)
+            yield pa.ipc.open_stream(payload).read_all(), fps
+
+
+# ---------------------------------------------------------------- the pipeline
+
+
+def convert_dataset(
+    dataset: str,
+    raw: str | Path,
+    out: str | Path,
+    *,
+    fps: float | None = None,
+    settings: list[str] | tuple[str, ...] | None = None,
+    fmt: str = "parquet",
+    split: str | tuple[str, ...] | None = None,
+    workers: int = 1,
+    overwrite: bool = False,
+    stride: int = 1,
+    max_gap: int = 2,
+    num_shards: int = 1,
+    shard_index: int = 0,
+    options: dict[str, Any] | None = None,
+    max_rows_per_shard: int = 2_000_000,
+    progress: bool = False,
+) -> DatasetEntry:
+    """Convert the raw dataset at ``raw`` into ``out`` (merging with datasets already there)."""
+    schema = get_schema()
+    raw, out = Path(raw), Path(out)
+    options = {k: v for k, v in (options or {}).items() if v is not None}
+    cls = get_converter(dataset)
+    if not raw.exists():
+        raise UnihumotionError("raw data not found", raw)
+    if raw.is_dir() and not any(raw.iterdir()):
+        raise UnihumotionError("raw data directory is empty", raw)
+    conv = cls(raw, **options)
+    spec = schema.dataset(dataset)
+    if fps is not None:
+        target_fps = exact_fps(fps, "--fps")
+    elif spec is not None:
+        target_fps = spec.default_fps
+    else:
+        raise UnihumotionError(f"dataset {dataset!r} has no default fps in the schema: pass --fps")
+    if target_fps > schema.max_fps:
+        raise UnihumotionError(f"--fps {fps_label(target_fps)} exceeds the schema's maximum of {schema.max_fps} fps")
+    setting_names = list(settings) if settings else list(spec.settings if spec else [])
+    frame_settings = [schema.frame_setting(s) for s in setting_names]
+    for fs in frame_settings:
+        fs.step_at(target_fps)  # refuse early, with the --fps to use
+    if fmt not in ("parquet", "hdf5"):
+        raise UnihumotionError(f"unknown --format {fmt!r}; choose parquet or hdf5")
+    if stride < 1 or max_gap < 0 or workers < 1:
+        raise UnihumotionError("--stride and --workers must be >= 1 and --max-gap >= 0")
+
+    refs = shard_slice(apply_splits(conv.sequences(), split), num_shards, shard_index)
+    if not refs:
+        raise UnihumotionError(f"no {dataset} sequences found (after --split / --shard-index)", raw)
+
+    manifest = Manifest.load(out) if (out / MANIFEST).exists() else Manifest.new()
+    if dataset in manifest.datasets and not overwrite:
+        raise UnihumotionError(f"already holds dataset {dataset!r}: pass --overwrite to replace it", out)
+
+    with staged_output(out) as stage:
+        for entry in manifest.shards_of("tracks", dataset) + manifest.shards_of("windows", dataset):
+            (stage / entry.path).unlink(missing_ok=True)
+        for sub in ("tracks", "windows"):
+            shutil.rmtree(stage / sub / dataset, ignore_errors=True)
+        manifest.drop_dataset(dataset)
+
+        writers: dict[str, TrackShardWriter] = {}
+        windows: dict[tuple[str, str], list[pa.Table]] = {}
+        counts = {"sequences": {}, "agents": {}, "frames": {}}
+        source_rates: set[float] = set()
+        bar = _progress(progress, len(refs), f"converting {dataset}")
+        try:
+            for table, src_fps in _tables(conv, dataset, raw, options, refs, target_fps, max_gap, workers):
+                source_rates.add(src_fps)
+                bar.update(1)
+                if table.num_rows == 0:
+                    continue
+                sp = table.column("split")[0].as_py()
+                if sp not in writers:
+                    writers[sp] = TrackShardWriter(stage, dataset, sp, fmt, max_rows=max_rows_per_shard)
+                writers[sp].write(table)
+                counts["sequences"][sp] = counts["sequences"].get(sp, 0) + 1
+                counts["agents"][sp] = counts["agents"].get(sp, 0) + len(set(table.column("agent").to_pylist()))
+                counts["frames"][sp] = counts["frames"].get(sp, 0) + table.num_rows
+                light = table.select(["dataset", "split", "sequence", "agent", "frame", "traj"])
+                for fs in frame_settings:
+                    windows.setdefault((sp, fs.name), []).append(window_table(light, fs, target_fps, stride))
+        finally:
+            bar.finish()
+            for w in writers.values():
+                w.close()
+        if not writers:
+            raise UnihumotionError(f"no track rows were produced from {len(refs)} sequence(s)", raw)
+        for sp, w in sorted(writers.items()):
+            for rel, rows in w.shards:
+                manifest.shards.append(ShardEntry(rel, rows, sha256_file(stage / rel), fmt, "tracks", dataset, sp))
+            for fs in frame_settings:
+                _write_windows(stage, manifest, dataset, sp, fs.name, windows.get((sp, fs.name), []))
+        for fs in frame_settings:
+            manifest.frame_settings[fs.name] = fs.to_dict()
+        entry = DatasetEntry(
+            converter=f"{type(conv).__module__}.{type(conv).__name__}",
+            source_fps=sorted(source_rates),
+            target_fps=float(target_fps),
+            splits=sorted(writers),
+            sequences=counts["sequences"],
+            agents=counts["agents"],
+            frames=counts["frames"],
+            settings=setting_names,
+            stride=stride,
+            max_gap=max_gap,
+            options={k: str(v) if isinstance(v, Path) else v for k, v in sorted(options.items())},
+            info=conv.manifest_info() | _shard_info(num_shards, shard_index),
+            synthetic=_is_synthetic(raw),
+            format=fmt,
+        )
+        manifest.datasets[dataset] = entry
+        manifest.save(stage)
+    return entry
+
+
+def _shard_info(num_shards: int, shard_index: int) -> dict[str, Any]:
+    return {"num_shards": num_shards, "shard_index": shard_index} if num_shards > 1 else {}
+
+
+def _is_synthetic(raw: Path) -> bool:
+    return (raw if raw.is_dir() else raw.parent).joinpath(SYNTH_MARKER).exists()
+
+
+def _write_windows(root: Path, manifest: Manifest, dataset: str, split: str, setting: str,
+                   tables: list[pa.Table]) -> None:
+    schema = get_schema().window_arrow_schema()
+    table = pa.concat_tables(tables) if tables else schema.empty_table()
+    rel = window_path(dataset, split, setting)
+    write_parquet_atomic(table, root / rel)
+    manifest.shards = [s for s in manifest.shards if s.path != rel]
+    manifest.shards.append(ShardEntry(rel, table.num_rows, sha256_file(root / rel), "parquet", "windows",
+                                      dataset, split, setting))
+
+
+def rebuild_windows(out: str | Path, setting_names: list[str], *, stride: int | None = None,
+                    datasets: list[str] | None = None, custom: dict[str, Any] | None = None,
+                    progress: bool = False) -> dict[str, int]:
+    """Build window files for new frame settings from the stored tracks, without converting again."""
+    from .schema import FrameSetting
+
+    schema = get_schema()
+    out = Path(out)
+    manifest = Manifest.load(out)
+    settings = [schema.frame_setting(s) for s in setting_names]
+    if custom:
+        settings.append(FrameSetting(custom["name"], float(custom["obs"]), float(custom["pred"]),
+                                     exact_fps(custom["fps"], "--fps")))
+    names = datasets or sorted(manifest.datasets)
+    for d in names:
+        if d not in manifest.datasets:
+            raise UnihumotionError(f"dataset {d!r} is not in this directory", out)
+        for fs in settings:
+            fs.step_at(exact_fps(manifest.datasets[d].target_fps))
+    counts: dict[str, int] = {}
+    with staged_output(out) as stage:
+        for d in names:
+            entry = manifest.datasets[d]
+            track_fps = exact_fps(entry.target_fps)
+            for sp in entry.splits:
+                light = ["dataset", "split", "sequence", "agent", "frame", "traj"]
+                tables = [read_track_shard(stage / s.path, light) for s in manifest.shards_of("tracks", d, sp)]
+                table = pa.concat_tables(tables)
+                for fs in settings:
+                    w = window_table(table, fs, track_fps, stride or entry.stride)
+                    _write_windows(stage, manifest, d, sp, fs.name, [w])
+                    counts[f"{d}/{sp}/{fs.name}"] = w.num_rows
+            for fs in settings:
+                if fs.name not in entry.settings:
+                    entry.settings.append(fs.name)
+        for fs in settings:
+            manifest.frame_settings[fs.name] = fs.to_dict()
+        manifest.save(stage)
+    return counts
+
+
+def merge_outputs(inputs: list[str | Path], out: str | Path, progress: bool = False) -> Manifest:
+    """Join several OUT directories (e.g. the ``--num-shards`` slices of one conversion) into one, linking
+    the track shards as they are (renumbered parts, no re-encoding) and concatenating the window indexes."""
+    import pyarrow.parquet as pq
+
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise UnihumotionError("merge output must be a new or empty directory", out)
+    manifests = [(Path(p), Manifest.load(p)) for p in inputs]
+    merged = Manifest.new()
+    windows: dict[tuple[str, str, str], list[pa.Table]] = {}
+    with staged_output(out) as stage:
+        part_no: dict[tuple[str, str], int] = {}
+        for root, m in manifests:
+            for name, entry in m.datasets.items():
+                if name in merged.datasets:
+                    _merge_entry(merged.datasets[name], entry, root)
+                else:
+                    merged.datasets[name] = dataclasses.replace(entry, info={k: v for k, v in entry.info.items()
+                                                                           if k not in ("num_shards", "shard_index")})
+            for s in sorted(m.shards, key=lambda s: s.path):
+                if sha256_file(root / s.path) != s.sha256:
+                    raise UnihumotionError("checksum mismatch: run `unihumotion validate` on it", root / s.path)
+                if s.kind == "windows":
+                    windows.setdefault((s.dataset, s.split, s.setting), []).append(pq.read_table(root / s.path))
+                    continue
+                key = (s.dataset, s.split)
+                n = part_no.get(key, 0)
+                part_no[key] = n + 1
+                from .shards import track_shard_path
+
+                rel = track_shard_path(s.dataset, s.split, n, s.format)
+                (stage / rel).parent.mkdir(parents=True, exist_ok=True)
+                try:
+                    os.link(root / s.path, stage / rel)
+                except OSError:
+                    shutil.copy2(root / s.path, stage / rel)
+                merged.shards.append(dataclasses.replace(s, path=rel))
+            merged.frame_settings.update(m.frame_settings)
+        for (d, sp, setting), tables in sorted(windows.items()):
+            _write_windows(stage, merged, d, sp, setting, tables)
+        merged.save(stage)
+    return merged
+
+
+def _merge_entry(into: DatasetEntry, other: DatasetEntry, where: Path) -> None:
+    for attr in ("target_fps", "settings", "stride", "max_gap", "options", "format"):
+        if getattr(into, attr) != getattr(other, attr):
+            raise UnihumotionError(f"cannot merge: dataset converted with a different {attr} "
+                                   f"({getattr(other, attr)!r} vs {getattr(into, attr)!r})", where)
+    into.source_fps = sorted(set(into.source_fps) | set(other.source_fps))
+    into.splits = sorted(set(into.splits) | set(other.splits))
+    for attr in ("sequences", "agents", "frames"):
+        total = dict(getattr(into, attr))
+        for k, v in getattr(other, attr).items():
+            total[k] = total.get(k, 0) + v
+        setattr(into, attr, total)
+    into.synthetic = into.synthetic or other.synthetic
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        pass
+
+    def finish(self) -> None:
+        pass
+
+
+class _Bar:
+    """A click progress bar on stderr that can be driven by hand."""
+
+    def __init__(self, total: int, label: str):
+        import click
+
+        self._bar = click.progressbar(length=total, label=label, file=click.get_text_stream("stderr"),
+                                      show_pos=True, show_eta=True)
+        self._bar.__enter__()
+
+    def update(self, n: int) -> None:
+        self._bar.update(n)
+
+    def finish(self) -> None:
+        self._bar.__exit__(None, None, None)
+
+
+def _progress(enabled: bool, total: int, label: str) -> _Bar | _NoBar:
+    return _Bar(total, label) if enabled else _NoBar()
+
+
+def write_synth_marker(raw: Path, dataset: str, seed: int, size: int) -> None:
+    """Mark a raw tree as synthetic so conversions record it (the stats table shows it)."""
+    raw.mkdir(parents=True, exist_ok=True)
+    (raw / SYNTH_MARKER).write_text(json.dumps({"dataset": dataset, "seed": seed, "size": size,
+                                                "generator": "unihumotion synth"}, indent=2) + "\n")
+
+
+def reformat_output(out: str | Path, dest: str | Path, fmt: str) -> Manifest:
+    """Copy a converted directory with its track shards rewritten in ``fmt`` (exact round trip)."""
+    from .tables import table_to_dense
+
+    out, dest = Path(out), Path(dest)
+    if dest.exists() and any(dest.iterdir()):
+        raise UnihumotionError("reformat output must be a new or empty directory", dest)
+    manifest = Manifest.load(out)
+    new = Manifest(manifest.schema_version, manifest.created_by, dict(manifest.datasets), [],
+                   dict(manifest.frame_settings))
+    with staged_output(dest) as stage:
+        for name, entry in manifest.datasets.items():
+            new.datasets[name] = dataclasses.replace(entry, format=fmt)
+            for sp in entry.splits:
+                writer = TrackShardWriter(stage, name, sp, fmt)
+                for s in manifest.shards_of("tracks", name, sp):
+                    table = read_track_shard(out / s.path)
+                    for d in table_to_dense(table):  # one sequence at a time keeps parts on sequence bounds
+                        from .tables import dense_to_table
+
+                        writer.write(dense_to_table([d]))
+                for rel, rows in writer.close():
+                    new.shards.append(ShardEntry(rel, rows, sha256_file(stage / rel), fmt, "tracks", name, sp))
+            for s in manifest.shards_of("windows", name):
+                (stage / s.path).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(out / s.path, stage / s.path)
+                new.shards.append(s)
+        new.save(stage)
+    return new

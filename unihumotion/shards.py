@@ -1,0 +1,182 @@
+"""Shard I/O: streaming Parquet and HDF5 writers for track tables, and readers back to Arrow.
+
+Path templates live here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .errors import UnihumotionError
+from .schema import get_schema
+from .tables import DenseSequence, dense_to_table, table_to_dense
+
+MANIFEST = "manifest.json"
+TRACKS_DIR = "tracks"
+WINDOWS_DIR = "windows"
+FORMATS = {"parquet": ".parquet", "hdf5": ".h5"}
+
+
+def track_shard_path(dataset: str, split: str, part: int, fmt: str) -> str:
+    return f"{TRACKS_DIR}/{dataset}/{split}/part-{part:05d}{FORMATS[fmt]}"
+
+
+def window_path(dataset: str, split: str, setting: str) -> str:
+    return f"{WINDOWS_DIR}/{dataset}/{split}/{setting}.parquet"
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+class TrackShardWriter:
+    """Streams sequence tables into ``part-NNNNN`` files of one (dataset, split), rolling over every
+    ``max_rows`` rows (never inside a sequence). Returns the list of written shard paths (relative)."""
+
+    def __init__(self, root: Path, dataset: str, split: str, fmt: str, max_rows: int = 2_000_000,
+                 row_group_rows: int = 65_536):
+        if fmt not in FORMATS:
+            raise UnihumotionError(f"unknown format {fmt!r}; choose parquet or hdf5")
+        self.root, self.dataset, self.split, self.fmt = root, dataset, split, fmt
+        self.max_rows, self.row_group_rows = max_rows, row_group_rows
+        self.part, self.rows_in_part = -1, 0
+        self.shards: list[tuple[str, int]] = []
+        self._pq: pq.ParquetWriter | None = None
+        self._h5 = None
+        self._buffer: list[pa.Table] = []
+        self._buffered = 0
+
+    def _open_next(self) -> None:
+        self._close_part()
+        self.part += 1
+        self.rows_in_part = 0
+        rel = track_shard_path(self.dataset, self.split, self.part, self.fmt)
+        path = self.root / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.shards.append((rel, 0))
+        if self.fmt == "parquet":
+            self._pq = pq.ParquetWriter(path, get_schema().track_arrow_schema(), compression="zstd")
+        else:
+            import h5py
+
+            self._h5 = h5py.File(path, "w", track_order=True)
+            self._h5.attrs["unihumotion.schema_version"] = get_schema().version
+
+    def write(self, table: pa.Table) -> None:
+        """Append all rows of one sequence."""
+        if table.num_rows == 0:
+            return
+        if self.part < 0 or (self.rows_in_part and self.rows_in_part + table.num_rows > self.max_rows):
+            self._open_next()
+        self.rows_in_part += table.num_rows
+        rel, rows = self.shards[-1]
+        self.shards[-1] = (rel, rows + table.num_rows)
+        if self.fmt == "parquet":
+            self._buffer.append(table)
+            self._buffered += table.num_rows
+            if self._buffered >= self.row_group_rows:
+                self._flush()
+        else:
+            for dense in table_to_dense(table):
+                write_dense_h5(self._h5, dense)
+
+    def _flush(self) -> None:
+        if self._buffer and self._pq is not None:
+            self._pq.write_table(pa.concat_tables(self._buffer), row_group_size=self.row_group_rows)
+        self._buffer, self._buffered = [], 0
+
+    def _close_part(self) -> None:
+        self._flush()
+        if self._pq is not None:
+            self._pq.close()
+            self._pq = None
+        if self._h5 is not None:
+            self._h5.close()
+            self._h5 = None
+
+    def close(self) -> list[tuple[str, int]]:
+        self._close_part()
+        return self.shards
+
+
+_H5_OPTS = {"track_times": False}
+
+
+def write_dense_h5(h5, d: DenseSequence) -> None:
+    """One sequence as ``/<dataset>/<split>/<sequence>/<array>`` datasets (A agents x F frames)."""
+    import h5py
+
+    grp = h5.require_group(d.dataset).require_group(d.split).create_group(d.sequence, track_order=True)
+    grp.create_dataset("agent", data=d.agents, **_H5_OPTS)
+    grp.create_dataset("agent_type", data=d.agent_types.astype(object), dtype=h5py.string_dtype(), **_H5_OPTS)
+    grp.create_dataset("frame", data=d.frames, **_H5_OPTS)
+    grp.create_dataset("time", data=d.time, **_H5_OPTS)
+    grp.create_dataset("row_present", data=d.row, **_H5_OPTS)
+    schema = get_schema()
+    for name, arr in d.data.items():
+        shape = (arr.shape[0], arr.shape[1], *schema.modalities[name].shape)
+        grp.create_dataset(name, data=arr.reshape(shape), compression="gzip", compression_opts=4, shuffle=True, **_H5_OPTS)
+        grp.create_dataset(f"{name}_present", data=d.present[name], **_H5_OPTS)
+
+
+def read_dense_h5(path: Path) -> list[DenseSequence]:
+    """All sequences of one HDF5 shard, in file order."""
+    import h5py
+
+    schema = get_schema()
+    out = []
+    try:
+        with h5py.File(path, "r") as h5:
+            for dataset in h5:
+                for split in h5[dataset]:
+                    for seq_name in h5[dataset][split]:
+                        g = h5[dataset][split][seq_name]
+                        a, f = g["row_present"].shape
+                        data = {m: g[m][()].reshape(a, f, -1) for m in schema.modalities if m in g}
+                        present = {m: g[f"{m}_present"][()] for m in data}
+                        out.append(DenseSequence(dataset, split, seq_name, g["agent"][()], g["agent_type"].asstr()[()],
+                                                 g["frame"][()], g["time"][()], g["row_present"][()], data, present))
+    except (OSError, KeyError) as err:
+        raise UnihumotionError(f"cannot read HDF5 shard: {err}", path) from None
+    return out
+
+
+def read_track_shard(path: Path, columns: list[str] | None = None) -> pa.Table:
+    """A track shard of either format as an Arrow table (all columns unless ``columns``)."""
+    path = Path(path)
+    try:
+        if path.suffix == ".parquet":
+            return pq.read_table(path, columns=columns)
+        table = dense_to_table(read_dense_h5(path))
+    except (OSError, pa.ArrowInvalid) as err:
+        raise UnihumotionError(f"cannot read shard: {err}", path) from None
+    return table.select(columns) if columns else table
+
+
+def write_parquet_atomic(table: pa.Table, path: Path) -> None:
+    """Write a small table (windows) to ``path`` via a temporary file in the same folder."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    pq.write_table(table, tmp, compression="zstd")
+    tmp.replace(path)
+
+
+def empty_like_schema(schema: pa.Schema) -> pa.Table:
+    return schema.empty_table()
+
+
+def concat_or_empty(tables: list[pa.Table], schema: pa.Schema) -> pa.Table:
+    return pa.concat_tables(tables) if tables else schema.empty_table()
+
+
+def as_numpy_strings(col: pa.ChunkedArray) -> np.ndarray:
+    return col.to_numpy(zero_copy_only=False).astype(str)

@@ -1,0 +1,220 @@
+"""``unihumotion validate``: integrity (manifest, checksums, schema, keys, windows) and physical plausibility."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .errors import UnihumotionError
+from .manifest import Manifest
+from .schema import exact_fps, get_schema
+from .shards import TRACKS_DIR, WINDOWS_DIR, read_track_shard, sha256_file
+from .tables import RowLookup, frame_times
+
+PHYSICS_ERROR_SHARE = 0.01
+"""A physical check fails when more than this share of its measurements is implausible (else it warns)."""
+
+
+@dataclass
+class Report:
+    errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    checked: dict[str, int] = field(default_factory=dict)
+
+    def error(self, where: str, msg: str) -> None:
+        self.errors.append(f"{where}: {msg}")
+
+    def warn(self, where: str, msg: str) -> None:
+        self.warnings.append(f"{where}: {msg}")
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
+
+
+def validate(out: str | Path, physics: bool = True, progress=None) -> Report:
+    out = Path(out)
+    rep = Report()
+    manifest = Manifest.load(out)  # raises with the version fix when incompatible
+    schema = get_schema()
+    expected = schema.track_arrow_schema()
+    listed = {s.path for s in manifest.shards}
+    for sub in (TRACKS_DIR, WINDOWS_DIR):
+        for f in sorted((out / sub).rglob("*")) if (out / sub).exists() else []:
+            if f.is_file() and str(f.relative_to(out)) not in listed:
+                rep.warn(str(f.relative_to(out)), "file not listed in manifest.json")
+    shards = manifest.shards
+    for i, s in enumerate(shards):
+        if progress:
+            progress(i, len(shards))
+        path = out / s.path
+        if not path.exists():
+            rep.error(s.path, "listed in the manifest but missing")
+            continue
+        digest = sha256_file(path)
+        if digest != s.sha256:
+            rep.error(s.path, f"sha256 mismatch (file {digest[:12]}..., manifest {s.sha256[:12]}...): the file changed")
+            continue
+        try:
+            if s.kind == "tracks":
+                _check_tracks(rep, manifest, s, path, expected, physics)
+            else:
+                _check_windows(rep, out, manifest, s, path)
+        except UnihumotionError as err:
+            rep.error(s.path, str(err))
+        rep.checked[s.kind] = rep.checked.get(s.kind, 0) + 1
+    return rep
+
+
+def _check_tracks(rep: Report, manifest: Manifest, s, path: Path, expected: pa.Schema, physics: bool) -> None:
+    schema = get_schema()
+    if s.format == "parquet":
+        found = pq.read_schema(path)
+        if not found.equals(expected, check_metadata=False):
+            rep.error(s.path, f"columns differ from schema {schema.version}: {found.names}")
+            return
+        version = (found.metadata or {}).get(b"unihumotion.schema_version", b"?").decode()
+        if version.split(".")[0] != schema.version.split(".")[0]:
+            rep.error(s.path, f"footer schema_version {version} is not {schema.version}")
+    table = read_track_shard(path)
+    if table.num_rows != s.rows:
+        rep.error(s.path, f"{table.num_rows} rows, manifest says {s.rows}")
+    if table.num_rows == 0:
+        return
+    entry = manifest.datasets[s.dataset]
+    for col, want in (("dataset", s.dataset), ("split", s.split)):
+        values = set(table[col].unique().to_pylist())
+        if values != {want}:
+            rep.error(s.path, f"column {col} holds {sorted(values)}, expected {want!r}")
+    seq = table["sequence"].to_numpy(zero_copy_only=False).astype(str)
+    agent = table["agent"].to_numpy()
+    frame = table["frame"].to_numpy()
+    same_seq = seq[1:] == seq[:-1]
+    same_agent = same_seq & (agent[1:] == agent[:-1])
+    ordered = (seq[1:] > seq[:-1]) | (same_seq & (agent[1:] > agent[:-1])) | (same_agent & (frame[1:] > frame[:-1]))
+    if not ordered.all():
+        k = int(np.flatnonzero(~ordered)[0]) + 1
+        rep.error(s.path, f"row {k} breaks the (sequence, agent, frame) order or repeats a key")
+    types = set(table["agent_type"].unique().to_pylist()) - set(schema.agent_types)
+    if types:
+        rep.error(s.path, f"unknown agent types {sorted(types)}")
+    fps = exact_fps(entry.target_fps)
+    if not np.array_equal(table["time"].to_numpy(), frame_times(frame, fps)):
+        rep.error(s.path, "time is not frame / target_fps")
+    any_present = np.zeros(table.num_rows, dtype=bool)
+    values = {}
+    for name, mod in schema.modalities.items():
+        col = table[name].combine_chunks()
+        valid = col.is_valid().to_numpy(zero_copy_only=False)
+        any_present |= valid
+        v = col.flatten().to_numpy(zero_copy_only=False).reshape(-1, mod.size) if col.null_count == 0 else \
+            col.fill_null([0.0] * mod.size).flatten().to_numpy(zero_copy_only=False).reshape(-1, mod.size)
+        present = v[valid]
+        if name in ("pose3d", "pose2d", "visibility"):
+            if np.isinf(present).any():
+                rep.error(s.path, f"{name} holds infinite values")
+            if name != "visibility" and len(present) and np.isnan(present).all(axis=1).any():
+                rep.error(s.path, f"{name} has present rows with every joint missing (should be null)")
+        elif not np.isfinite(present).all():
+            rep.error(s.path, f"{name} holds NaN or infinite values in present rows")
+        values[name] = (v, valid)
+    if not any_present.all():
+        rep.error(s.path, f"{int((~any_present).sum())} rows have no modality at all")
+    if physics:
+        _check_speeds(rep, s, table, values["traj"], same_agent, frame, fps)
+        spec = schema.dataset(s.dataset)
+        if spec is not None and spec.bone_tolerance is not None:
+            _check_bones(rep, s, values["pose3d"], seq, agent, spec.bone_tolerance)
+
+
+def _check_speeds(rep: Report, s, table: pa.Table, traj, same_agent, frame, fps) -> None:
+    schema = get_schema()
+    xy, valid = traj
+    pair = same_agent & valid[1:] & valid[:-1]
+    if not pair.any():
+        return
+    dt = np.where(pair, frame[1:] - frame[:-1], 1) / float(fps)
+    speed = np.where(pair, np.linalg.norm(xy[1:] - xy[:-1], axis=1) / dt, 0.0)
+    kinds = table["agent_type"].to_numpy(zero_copy_only=False)[1:]
+    limit = np.array([schema.agent_types[k].max_speed_mps if k in schema.agent_types else np.inf for k in kinds])
+    bad = pair & (speed > limit)
+    n_bad, n = int(bad.sum()), int(pair.sum())
+    rep.checked["speed_steps"] = rep.checked.get("speed_steps", 0) + n
+    if n_bad:
+        k = int(np.flatnonzero(bad)[np.argmax(speed[bad])]) + 1
+        seq = table["sequence"][k].as_py()
+        msg = (f"{n_bad} of {n} steps faster than the agent type allows; fastest {speed[k - 1]:.1f} m/s "
+               f"({seq}, agent {table['agent'][k].as_py()}, frame {frame[k]})")
+        (rep.error if n_bad > PHYSICS_ERROR_SHARE * n else rep.warn)(s.path, msg)
+
+
+def bone_lengths(pose: np.ndarray) -> np.ndarray:
+    """(N, 39*3) poses -> (N, B) lengths of the schema's rigid bones (NaN where a joint is missing)."""
+    schema = get_schema()
+    rigid = [(a, b) for a, b, r in schema.bones if r]
+    p = pose.reshape(-1, schema.num_joints, 3)
+    return np.stack([np.linalg.norm(p[:, a] - p[:, b], axis=1) for a, b in rigid], axis=1)
+
+
+def _check_bones(rep: Report, s, pose3d, seq, agent, tolerance: float) -> None:
+    v, valid = pose3d
+    if not valid.any():
+        return
+    lengths = bone_lengths(v[valid])
+    keys = np.char.add(seq[valid], "#" + agent[valid].astype(str))
+    _, inverse = np.unique(keys, return_inverse=True)
+    bad, total = 0, 0
+    for g in range(inverse.max() + 1):
+        lg = lengths[inverse == g]
+        med = np.nanmedian(lg, axis=0) if np.isfinite(lg).any() else None
+        if med is None:
+            continue
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dev = np.abs(lg - med) / med
+        finite = np.isfinite(dev)
+        total += int(finite.sum())
+        bad += int((dev[finite] > tolerance).sum())
+    rep.checked["bone_samples"] = rep.checked.get("bone_samples", 0) + total
+    if bad:
+        msg = f"{bad} of {total} bone lengths deviate more than {tolerance:.0%} from the agent's median"
+        (rep.error if bad > PHYSICS_ERROR_SHARE * total else rep.warn)(s.path, msg)
+
+
+def _check_windows(rep: Report, out: Path, manifest: Manifest, s, path: Path) -> None:
+    schema = get_schema()
+    table = pq.read_table(path)
+    if not table.schema.equals(schema.window_arrow_schema(), check_metadata=False):
+        rep.error(s.path, f"columns differ from the window schema: {table.schema.names}")
+        return
+    if table.num_rows != s.rows:
+        rep.error(s.path, f"{table.num_rows} rows, manifest says {s.rows}")
+    fs_raw = manifest.frame_settings.get(s.setting)
+    if fs_raw is None:
+        rep.error(s.path, f"frame setting {s.setting!r} is not described in the manifest")
+        return
+    if table.num_rows == 0:
+        return
+    for col, want in (("obs_frames", fs_raw["obs_frames"]), ("pred_frames", fs_raw["pred_frames"]),
+                      ("fps", fs_raw["fps"])):
+        if set(table[col].unique().to_pylist()) != {want}:
+            rep.error(s.path, f"{col} differs from the frame setting ({want})")
+    entry = manifest.datasets[s.dataset]
+    step = int(round(entry.target_fps / fs_raw["fps"]))
+    length = fs_raw["obs_frames"] + fs_raw["pred_frames"]
+    tracks = pa.concat_tables([read_track_shard(out / t.path, ["sequence", "agent", "frame", "traj"])
+                               for t in manifest.shards_of("tracks", s.dataset, s.split)])
+    traj_ok = tracks["traj"].is_valid().to_numpy(zero_copy_only=False)
+    lookup = RowLookup(tracks["sequence"].to_numpy(zero_copy_only=False), tracks["agent"].to_numpy(),
+                       tracks["frame"].to_numpy(), traj_ok)
+    w_seq = table["sequence"].to_numpy(zero_copy_only=False)
+    ego, start = table["ego"].to_numpy(), table["start_frame"].to_numpy()
+    ok = np.ones(table.num_rows, dtype=bool)
+    for i in range(length):
+        ok &= lookup.contains(w_seq, ego, start + i * step)
+    if not ok.all():
+        k = int(np.flatnonzero(~ok)[0])
+        rep.error(s.path, f"{int((~ok).sum())} windows lack the ego trajectory on some frame (first: row {k})")

@@ -1,0 +1,80 @@
+"""Windows: every (ego, start frame) where the ego's trajectory is present on all observed and predicted frames."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import pyarrow as pa
+
+from .schema import FrameSetting, get_schema
+
+
+def window_table(tracks: pa.Table, setting: FrameSetting, track_fps: Fraction, stride: int = 1) -> pa.Table:
+    """Windows of ``setting`` over track rows (needs columns dataset, split, sequence, agent, frame, traj).
+
+    Window frames are ``start_frame + i * step`` (track frames) for i < obs_frames + pred_frames, with
+    ``step = track_fps / setting.fps`` (refused unless whole). ``stride`` keeps start frames divisible by it.
+    """
+    schema = get_schema()
+    out_schema = schema.window_arrow_schema()
+    step = setting.step_at(track_fps)
+    length = setting.obs_frames + setting.pred_frames
+    span = (length - 1) * step
+    if tracks.num_rows == 0:
+        return out_schema.empty_table()
+    seq = tracks.column("sequence").to_numpy(zero_copy_only=False)
+    agent = tracks.column("agent").to_numpy()
+    frame = tracks.column("frame").to_numpy()
+    traj = tracks.column("traj")
+    has = (traj.is_valid() if isinstance(traj, pa.Array) else pa.chunked_array(traj).is_valid())
+    has = np.asarray(has.to_numpy(zero_copy_only=False), dtype=bool)
+    dataset = tracks.column("dataset")[0].as_py()
+    split = tracks.column("split")[0].as_py()
+    # group rows by (sequence, agent): rows are sorted, so boundaries are where either changes
+    change = np.flatnonzero((seq[1:] != seq[:-1]) | (agent[1:] != agent[:-1])) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(seq)]])
+    out_seq, out_ego, out_start = [], [], []
+    for s, e in zip(starts, ends):
+        f, ok = frame[s:e][has[s:e]], None
+        if len(f) == 0 or f[-1] - f[0] < span:
+            continue
+        f0 = int(f[0])
+        dense = np.zeros(int(f[-1]) - f0 + 1, dtype=bool)
+        dense[f - f0] = True
+        # count present frames at stride `step` in every window via a cumulative sum per residue class
+        for r in range(step):
+            lane = dense[r::step]
+            if len(lane) < length:
+                continue
+            c = np.concatenate([[0], np.cumsum(lane, dtype=np.int64)])
+            full = np.flatnonzero(c[length:] - c[:-length] == length)
+            if len(full) == 0:
+                continue
+            start = f0 + r + full * step
+            ok = start[start % stride == 0]
+            if len(ok):
+                out_start.append(ok)
+                out_ego.append(np.full(len(ok), agent[s], dtype=np.int64))
+                out_seq.append(np.full(len(ok), s, dtype=np.int64))
+    if not out_start:
+        return out_schema.empty_table()
+    start = np.concatenate(out_start)
+    ego = np.concatenate(out_ego)
+    seq_idx = np.concatenate(out_seq)
+    order = np.lexsort((start, ego, seq_idx))
+    n = len(order)
+    return pa.Table.from_arrays(
+        [
+            pa.array([dataset] * n, pa.string()),
+            pa.array([split] * n, pa.string()),
+            pa.array(seq[seq_idx[order]].tolist(), pa.string()),
+            pa.array(ego[order]),
+            pa.array(start[order]),
+            pa.array(np.full(n, setting.obs_frames, dtype=np.int64)),
+            pa.array(np.full(n, setting.pred_frames, dtype=np.int64)),
+            pa.array(np.full(n, float(setting.fps))),
+        ],
+        schema=out_schema,
+    )
