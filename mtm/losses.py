@@ -34,8 +34,8 @@ def compute_loss(out: dict[str, Tensor], b: Batch, w: TrainConfig) -> tuple[Tens
     ce = (F.cross_entropy(out["scores"], best, reduction="none") * has).sum() / n
     total = w.w_traj * wta + w.w_score * ce
     parts = {"wta": float(wta.detach()), "ce": float(ce.detach())}
-    if "pose" in out and b.pose_pred_frames > 0:
-        ok = b.y_pose_valid & out["pose_valid"]
+    ok = (b.y_pose_valid & out["pose_valid"]) if "pose" in out else None
+    if ok is not None and bool(ok.any()):
         pj = mpjpe(out["pose"], b.y_pose, ok)
         total = total + w.w_pose * pj
         parts["mpjpe"] = float(pj.detach())

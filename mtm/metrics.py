@@ -69,7 +69,7 @@ class MetricAccumulator:
             r[key] = _nanmean(self.vals.get(key, []))
         r["per_horizon"] = {f"{h:g}": {key: _nanmean(self.vals.get(f"{h:g}/{key}", []))
                                        for key in ("ade", "fde", "min_ade", "min_fde")} for h in self.horizons}
-        if "mpjpe" in self.vals:
+        if _nanmean(self.vals.get("mpjpe", [])) is not None:
             r["mpjpe"] = _nanmean(self.vals["mpjpe"])
             r["mpjpe_ms"] = {str(ms): _nanmean(self.vals.get(f"mpjpe/{ms}", [])) for ms in self.ms}
         return r

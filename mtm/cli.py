@@ -1,0 +1,155 @@
+"""``mtm``: train, evaluate, predict and plot Multi-Transmotion on unihumotion data."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from unihumotion.errors import UnihumotionError
+
+
+def _fail(msg: str) -> None:
+    click.echo(f"error: {msg}", err=True)
+    sys.exit(2)
+
+
+def _csv(value: str | None) -> list[str]:
+    return [v.strip() for v in value.split(",") if v.strip()] if value else []
+
+
+class _Group(click.Group):
+    def invoke(self, ctx: click.Context):  # one line, no traceback, for user errors
+        try:
+            return super().invoke(ctx)
+        except (UnihumotionError, ValueError, FileNotFoundError, KeyError) as e:
+            _fail(str(e).strip("'\""))
+
+
+@click.group(cls=_Group)
+def main() -> None:
+    """Multi-Transmotion: pre-trained transformer for multimodal trajectory and pose prediction."""
+
+
+@main.command("train", epilog="Example: mtm train --data OUT --config tiny --max-steps 200 --out runs/tiny")
+@click.option("--data", "data", required=True, type=click.Path(exists=True, file_okay=False), help="converted OUT folder")
+@click.option("--config", "config", default=None, help="TOML file, or a shipped config name (tiny, pretrain, nba, ...)")
+@click.option("--init", "init", default=None, type=click.Path(exists=True, dir_okay=False), help="pre-trained checkpoint")
+@click.option("--setting", default="", help="frame setting (default: every setting present)")
+@click.option("--datasets", default="", help="comma-separated datasets (default: all in OUT)")
+@click.option("--max-steps", default=0, type=int, help="stop after N optimiser steps")
+@click.option("--max-minutes", default=0.0, type=float, help="stop after M minutes")
+@click.option("--out", "out", default="runs/mtm", type=click.Path(file_okay=False), help="run folder")
+@click.option("--resume", is_flag=True, help="continue from OUT/last.pt")
+@click.option("--progress/--no-progress", default=None, help="progress bar (default: when stderr is a terminal)")
+def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out, resume, progress) -> None:
+    """Pre-train or fine-tune (same command; --init loads pre-trained weights)."""
+    from .config import load_config
+    from .train import train
+
+    cfg = load_config(config)
+    summary = train(data, cfg, out, init=init, resume=resume, setting=setting, datasets=_csv(datasets),
+                    max_steps=max_steps, max_minutes=max_minutes, progress=progress)
+    if summary.get("out"):
+        click.echo(json.dumps(summary))
+
+
+@main.command("eval", epilog="Example: mtm eval --checkpoint runs/tiny/best.pt --data OUT --split test --json res.json\n\n"
+              "Baseline: mtm eval --model cv --data OUT --setting trajnetpp")
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, dir_okay=False))
+@click.option("--model", "model_name", default="mtm", type=click.Choice(["mtm", "cv", "zero-velocity"]),
+              help="mtm (needs --checkpoint), or a baseline: cv (constant velocity + zero-velocity pose)")
+@click.option("--config", default=None, help="data options for a baseline (neighbours, pose mode)")
+@click.option("--data", required=True, type=click.Path(exists=True, file_okay=False))
+@click.option("--split", default="test")
+@click.option("--setting", default="")
+@click.option("--datasets", default="")
+@click.option("--inputs", default="", help="modalities seen at inference, e.g. traj or traj,pose3d")
+@click.option("--pose-noise-std", default=0.0, type=float, help="Gaussian noise on observed 3D joints, mm")
+@click.option("--pose-keep-ratio", default=1.0, type=float, help="fraction of joints kept at inference")
+@click.option("--mpjpe-ms", default="160,400,720,1000", help="MPJPE horizons in ms")
+@click.option("--nba", is_flag=True, help="NBA protocol: report trajectory errors in LED units (ft x 28/94)")
+@click.option("--batch-size", default=64, type=int)
+@click.option("--max-batches", default=0, type=int)
+@click.option("--json", "json_out", default=None, type=click.Path(dir_okay=False), help="write the result here")
+def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inputs, pose_noise_std, pose_keep_ratio,
+             mpjpe_ms, nba, batch_size, max_batches, json_out) -> None:
+    """Evaluate a checkpoint or a baseline on one split."""
+    from .baselines import ConstantVelocity
+    from .checkpoint import load_checkpoint, model_from_checkpoint
+    from .config import load_config
+    from .data import open_sources
+    from .evaluate import evaluate_source
+
+    if model_name == "mtm":
+        if checkpoint is None:
+            _fail("--checkpoint is required for --model mtm (or use --model cv)")
+        ck = load_checkpoint(checkpoint)
+        model, cfg = model_from_checkpoint(ck)
+        setting = setting or ck.get("setting", "")
+        names = _csv(datasets) or ck.get("datasets", [])
+    else:
+        cfg = load_config(config)
+        model = ConstantVelocity()
+        names = _csv(datasets)
+    if not 0 < pose_keep_ratio <= 1:
+        _fail("--pose-keep-ratio must be in (0, 1]")
+    sources = open_sources(data, split, names, setting)
+    if not sources:
+        _fail(f"no {split!r} windows in {data}" + (f" for setting {setting!r}" if setting else ""))
+    results = []
+    for src in sources:
+        r = evaluate_source(model, src, cfg, batch_size=batch_size, inputs=_csv(inputs) or None,
+                            pose_noise_std=pose_noise_std, pose_keep_ratio=pose_keep_ratio,
+                            mpjpe_ms=[int(v) for v in _csv(mpjpe_ms)], nba_units=nba, max_batches=max_batches)
+        r["model"] = model_name if model_name != "mtm" else str(checkpoint)
+        results.append(r)
+        line = f"{src.name}: samples {r['samples']}  k {r.get('k')}"
+        for key in ("ade", "fde", "min_ade", "min_fde"):
+            if r.get(key) is not None:
+                line += f"  {key} {r[key]:.4f}"
+        if r.get("mpjpe_ms"):
+            line += "  mpjpe_ms " + " ".join(f"{k}:{v:.1f}" for k, v in r["mpjpe_ms"].items() if v is not None)
+        click.echo(line)
+    if json_out:
+        obj = results[0] if len(results) == 1 else {"results": results}
+        Path(json_out).write_text(json.dumps(obj, indent=2) + "\n")
+
+
+@main.command("predict", epilog="Example: mtm predict --checkpoint runs/tiny/best.pt --data OUT --out pred.parquet")
+@click.option("--checkpoint", required=True, type=click.Path(exists=True, dir_okay=False))
+@click.option("--data", required=True, type=click.Path(exists=True, file_okay=False))
+@click.option("--split", default="test")
+@click.option("--setting", default="")
+@click.option("--datasets", default="")
+@click.option("--batch-size", default=64, type=int)
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False))
+def predict_cmd(checkpoint, data, split, setting, datasets, batch_size, out) -> None:
+    """Write predictions (world coordinates) per window, with the window ids, to a Parquet file."""
+    from .predict import predict
+
+    n = predict(checkpoint, data, out, split=split, setting=setting, datasets=_csv(datasets), batch_size=batch_size)
+    click.echo(f"wrote {n} predictions to {out}")
+
+
+@main.command("plot", epilog="Example: mtm plot --checkpoint runs/tiny/best.pt --data OUT --window 0 --out fig.png")
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, dir_okay=False))
+@click.option("--data", required=True, type=click.Path(exists=True, file_okay=False))
+@click.option("--split", default="test")
+@click.option("--setting", default="")
+@click.option("--dataset", default="")
+@click.option("--window", "windows", default="0", help="comma-separated window indices")
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False))
+def plot_cmd(checkpoint, data, split, setting, dataset, windows, out) -> None:
+    """PNG of observed, predicted and true trajectories (and skeletons when pose is present)."""
+    from .plot import plot_windows
+
+    plot_windows(data, out, checkpoint=checkpoint, split=split, setting=setting, dataset=dataset,
+                 windows=[int(w) for w in _csv(windows)])
+    click.echo(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
