@@ -64,6 +64,7 @@ WIDTH, HEIGHT = 1920, 1080
 NUM_JOINTS = 22
 # world = CAM_TO_WORLD @ cam
 CAM_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+_BIG = 1e7  # no JTA coordinate, frame or id comes near this
 _NAME = re.compile(r"^seq_(\d+)\.json$")
 _J = {name: i for i, name in enumerate(convention("jta").joints)}
 
@@ -149,14 +150,13 @@ def _load_rows(path: Path) -> np.ndarray:
         rows = np.asarray(raw, dtype=np.float64)
     except OverflowError:
         rows = None
-    if rows is None or not np.all(np.isfinite(rows)):
+    if rows is None or not np.all(np.isfinite(rows) & (np.abs(rows) < _BIG)):
         bad = next(i for i, row in enumerate(raw) if not all(_finite(v) for v in row))
-        raise FormatError("non-finite value", path, f"row {bad}")
+        raise FormatError("non-finite or absurdly large value", path, f"row {bad}")
     ints = rows[:, [0, 1, 2, 8, 9]]
     wrong = np.any(ints != np.round(ints), axis=1)
     wrong |= (rows[:, 0] < 1) | (rows[:, 2] < 0) | (rows[:, 2] >= NUM_JOINTS)
     wrong |= ~np.isin(rows[:, 8], (0, 1)) | ~np.isin(rows[:, 9], (0, 1))
-    wrong |= (np.abs(rows[:, 0]) > 2**40) | (np.abs(rows[:, 1]) > 2**53)
     if np.any(wrong):
         raise FormatError(
             "frame must be an integer >= 1, joint_type 0-21, person_id an integer, occluded and self_occluded 0/1",
@@ -167,7 +167,7 @@ def _load_rows(path: Path) -> np.ndarray:
 
 def _finite(v: Any) -> bool:
     try:
-        return math.isfinite(float(v))
+        return math.isfinite(float(v)) and abs(float(v)) < _BIG
     except (OverflowError, ValueError, TypeError):
         return False
 
