@@ -170,3 +170,34 @@ def test_real_traj_csv_every_point() -> None:
     a = next(x for x in boxed.agents if x.agent == int(r[1]))
     np.testing.assert_allclose(a.data["bbox3d"][0], np.float32([r[2], r[3], -0.7 + r[4] / 2, r[6], r[5], r[4], r[7]]),
                                rtol=1e-6)
+
+
+def test_end_to_end_synthetic_and_real(tmp_path: Path, raw: Path) -> None:
+    import unihumotion
+    from unihumotion.convert import convert_dataset
+
+    convert_dataset("jrdb_pose", raw, tmp_path / "out")
+    tracks = unihumotion.open(tmp_path / "out").tracks(dataset="jrdb_pose")
+    assert tracks.num_rows > 0 and set(tracks.column("split").to_pylist()) == {"train"}
+    assert tracks.column("bbox3d").null_count < tracks.num_rows
+    path = _real("bytes-cafe-2019-02-07_0.csv")
+    pose = _real("meyer-green-2019-03-16_0.json")
+    convert_dataset("jrdb_pose", path.parent, tmp_path / "real")
+    real = unihumotion.open(tmp_path / "real").tracks(dataset="jrdb_pose")
+    seqs = np.array(real.column("sequence").to_pylist())
+    assert set(seqs) == {path.stem, pose.stem}
+    csvrows = real.filter(pa_equal(real, path.stem))
+    traj = csvrows.column("traj").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, 2)
+    times = csvrows.column("time").to_numpy()
+    agents = csvrows.column("agent").to_numpy()
+    with path.open() as f:
+        rows = [[float(x) for x in r] for r in csv.reader(f) if r]
+    lookup = {(round(t, 6), int(a)): xy for t, a, xy in zip(times, agents, traj, strict=True)}
+    for r in rows[::50]:
+        np.testing.assert_array_equal(lookup[(round(r[0] / 15, 6), int(r[1]))], np.float32(r[2:4]))
+
+
+def pa_equal(table, name: str):
+    import pyarrow.compute as pc
+
+    return pc.equal(table.column("sequence"), name)

@@ -157,3 +157,24 @@ def test_bad_input(tmp_path: Path, content: str, where: str | None) -> None:
     assert "seq_0.json" in str(err.value)
     if where:
         assert err.value.line == where
+
+
+def test_end_to_end(tmp_path: Path) -> None:
+    import unihumotion
+    from unihumotion.convert import convert_dataset
+
+    JtaConverter.synthesize(tmp_path / "raw", seed=1, size=1, frames=270)
+    convert_dataset("jta", tmp_path / "raw", tmp_path / "out")
+    tracks = unihumotion.open(tmp_path / "out").tracks(dataset="jta")
+    assert set(tracks.column("split").to_pylist()) == {"train", "val", "test"}
+    assert set(tracks.column("sequence").to_pylist()) == {"seq_0", "seq_1", "seq_2"}
+    pose = tracks.column("pose3d").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, 39, 3)
+    assert len(pose) > 0
+    lengths = bone_lengths(pose.astype(np.float64))
+    agent = np.array(tracks.column("agent").to_pylist())
+    seq = np.array(tracks.column("sequence").to_pylist())
+    for key in set(zip(seq, agent, strict=True)):
+        mine = lengths[(seq == key[0]) & (agent == key[1])]
+        mine = mine[:, ~np.isnan(mine).all(axis=0)]
+        assert mine.shape[1] >= 6
+        assert np.nanmax(np.nanmax(mine, axis=0) - np.nanmin(mine, axis=0)) < 1e-3

@@ -154,3 +154,29 @@ def test_real_play() -> None:
     assert float(seq.source_fps) == 25 and len(seq.agents) == 10
     got = np.stack([a.data["traj"] for a in seq.agents], axis=1)
     np.testing.assert_array_equal(got, (arr * 0.3048).astype(np.float32))
+
+
+def _column(table, name: str, width: int) -> np.ndarray:
+    return table.column(name).combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, width)
+
+
+def test_end_to_end_synthetic_and_real(tmp_path: Path, raw: Path) -> None:
+    import unihumotion
+    from unihumotion.convert import convert_dataset
+
+    convert_dataset("nba", raw, tmp_path / "out", options={"train-count": 30, "val-count": 5})
+    tracks = unihumotion.open(tmp_path / "out").tracks(dataset="nba")
+    assert set(tracks.column("split").to_pylist()) == {"train", "val", "test"}
+    assert set(tracks.column("agent_type").to_pylist()) == {"player", "ball"}
+    path = _real("nba_test_led_sample.npy")
+    convert_dataset("nba", path.parent, tmp_path / "real")
+    real = unihumotion.open(tmp_path / "real").tracks(dataset="nba", split="test")
+    arr = np.load(path)
+    seq = np.array(real.column("sequence").to_pylist())
+    agent = real.column("agent").to_numpy()
+    frame = real.column("frame").to_numpy()
+    traj = _column(real, "traj", 2)
+    led = np.char.startswith(seq.astype(str), "nba_test_led_sample_")
+    assert led.sum() == 10 * 11 * 30
+    idx = np.array([int(s.rsplit("_", 1)[1]) for s in seq[led]])
+    np.testing.assert_array_equal(traj[led], (arr[idx, frame[led], agent[led]] * 0.3048).astype(np.float32))
