@@ -110,12 +110,12 @@ class JrdbPoseConverter(Converter):
         "  <seq>.csv                                        JRDB-Traj csv, 2.5 Hz (anywhere under RAW)"
     )
     options = (
-        ConverterOption("csv-ground-z", "float", None,
+        ConverterOption("csv_ground_z", "float", None,
                         "ground height (m, LiDAR frame) giving JRDB-Traj csv boxes cz = Z + h/2; unset: no bbox3d"),
     )
 
     def __init__(self, raw: str | Path, **options: Any):
-        super().__init__(raw, **{k.replace("_", "-"): v for k, v in options.items()})
+        super().__init__(raw, **{k.replace("-", "_"): v for k, v in options.items()})
 
     # ------------------------------------------------------------------ listing
     def sequences(self) -> list[SequenceRef]:
@@ -252,7 +252,7 @@ class JrdbPoseConverter(Converter):
             raise FormatError(f"not UTF-8 text: {err}", path) from None
         except OSError as err:
             raise FormatError(f"cannot read: {err}", path) from None
-        ground = self.opts["csv-ground-z"]
+        ground = self.opts["csv_ground_z"]
         if ground is not None and not (isinstance(ground, (int, float)) and math.isfinite(ground)):
             raise FormatError(f"--csv-ground-z must be a finite number, got {ground!r}", path)
         per: dict[int, dict[int, dict[str, np.ndarray]]] = {}

@@ -94,22 +94,22 @@ class NbaConverter(Converter):
         "  <play>.npy      raw play (T, 10, 2) feet, 25 Hz, players only"
     )
     options = (
-        ConverterOption("all-samples", "flag", False, "keep LED samples beyond the protocol as train_extra/test_extra"),
-        ConverterOption("train-count", "int", 32500, "LED train samples (the first ones of nba_train*)"),
-        ConverterOption("val-count", "int", 1000, "LED val samples (after the train ones)"),
-        ConverterOption("test-count", "int", 12500, "LED test samples (the first ones of nba_test*)"),
-        ConverterOption("court-origin", "choice", "corner", "court frame origin", ("corner", "center")),
+        ConverterOption("all_samples", "flag", False, "keep LED samples beyond the protocol as train_extra/test_extra"),
+        ConverterOption("train_count", "int", 32500, "LED train samples (the first ones of nba_train*)"),
+        ConverterOption("val_count", "int", 1000, "LED val samples (after the train ones)"),
+        ConverterOption("test_count", "int", 12500, "LED test samples (the first ones of nba_test*)"),
+        ConverterOption("court_origin", "choice", "corner", "court frame origin", ("corner", "center")),
     )
 
     def __init__(self, raw: str | Path, **options: Any):
-        options = {k.replace("_", "-"): v for k, v in options.items()}
+        options = {k.replace("-", "_"): v for k, v in options.items()}
         super().__init__(raw, **options)
 
     def _opt(self, name: str) -> Any:
         return self.opts[name]
 
     def _origin_ft(self) -> np.ndarray:
-        if self._opt("court-origin") == "center":
+        if self._opt("court_origin") == "center":
             return np.array([COURT_LENGTH_FT / 2, COURT_WIDTH_FT / 2])
         return np.zeros(2)
 
@@ -121,7 +121,7 @@ class NbaConverter(Converter):
         files = sorted(p for p in self.raw.rglob("*") if p.is_file() and p.suffix in (".npy", ".json")
                        and p.name not in _IGNORED and not p.name.startswith("."))
         refs: list[SequenceRef] = []
-        train_n, val_n, test_n = (int(self._opt(k)) for k in ("train-count", "val-count", "test-count"))
+        train_n, val_n, test_n = (int(self._opt(k)) for k in ("train_count", "val_count", "test_count"))
         for p in files:
             rel = p.relative_to(self.raw).as_posix()
             m = _LED.match(p.name)
@@ -135,7 +135,7 @@ class NbaConverter(Converter):
                         split = "train" if i < train_n else "val" if i < train_n + val_n else "train_extra"
                     else:
                         split = "test" if i < test_n else "test_extra"
-                    if split.endswith("_extra") and not self._opt("all-samples"):
+                    if split.endswith("_extra") and not self._opt("all_samples"):
                         break
                     refs.append(SequenceRef(split, f"{p.stem}_{i:06d}", str(p), i))
             elif p.suffix == ".npy":
@@ -183,7 +183,7 @@ class NbaConverter(Converter):
             for a in range(11)
         ]
         return Sequence(self.name, ref.split, ref.name, LED_FPS, agents,
-                        meta={"file": path.name, "sample": i, "court_origin": self._opt("court-origin")})
+                        meta={"file": path.name, "sample": i, "court_origin": self._opt("court_origin")})
 
     def _read_play(self, ref: SequenceRef, path: Path) -> Sequence:
         arr = _open_npy(path)
@@ -198,7 +198,7 @@ class NbaConverter(Converter):
         agents = [AgentTrack(a, "ball" if a == 10 else "player", frames, {"traj": xy[:, a]})
                   for a in range(xy.shape[1])]
         return Sequence(self.name, ref.split, ref.name, SPORTVU_FPS, agents,
-                        meta={"file": path.name, "court_origin": self._opt("court-origin")})
+                        meta={"file": path.name, "court_origin": self._opt("court_origin")})
 
     def _read_game(self, ref: SequenceRef, path: Path) -> Sequence:
         game = _load_game(path)
@@ -250,7 +250,7 @@ class NbaConverter(Converter):
         return Sequence(self.name, ref.split, ref.name, SPORTVU_FPS, agents,
                         meta={"file": path.name, "gameid": str(game.get("gameid")), "quarter": quarter,
                               "epoch_ms0": epoch0, "teams": {str(k): v for k, v in teams.items()},
-                              "court_origin": self._opt("court-origin")})
+                              "court_origin": self._opt("court_origin")})
 
     def manifest_info(self) -> dict[str, Any]:
         return {
@@ -258,11 +258,11 @@ class NbaConverter(Converter):
             "scale_to_m": FT,
             "court_frame": (
                 "x along the 94 ft sideline, y along the 50 ft baseline, z up; origin "
-                + ("at centre court" if self._opt("court-origin") == "center" else "at the SportVU court corner")
+                + ("at centre court" if self._opt("court_origin") == "center" else "at the SportVU court corner")
             ),
             "led_units_per_metre": (1 / FT) * (28 / 94),
-            "led_protocol": {"train": int(self._opt("train-count")), "val": int(self._opt("val-count")),
-                             "test": int(self._opt("test-count")), "all_samples": bool(self._opt("all-samples"))},
+            "led_protocol": {"train": int(self._opt("train_count")), "val": int(self._opt("val_count")),
+                             "test": int(self._opt("test_count")), "all_samples": bool(self._opt("all_samples"))},
         }
 
     # ------------------------------------------------------------------ synthetic data
