@@ -191,7 +191,8 @@ class ThreeDpwConverter(Converter):
             poses2d = []
             for a in range(n_actors):
                 uv = K.project_points(joints[a].reshape(n, 24, 3), cam_poses, k)[:, :18]
-                conf = np.full((n, 1, 18), 0.8)
+                conf = np.where(np.isnan(uv[..., :1]), 0.0, 0.8).transpose(0, 2, 1)
+                uv = np.nan_to_num(uv, nan=0.0)  # OpenPose writes 0 for an undetected keypoint
                 poses2d.append(np.concatenate([uv.transpose(0, 2, 1), conf], axis=1))
             seq = {
                 "sequence": f"{names[i % 3]}_{i:02d}",
