@@ -113,6 +113,12 @@ class MultiTransmotion(nn.Module):
             if m.padding_idx is not None:
                 m.weight.data[m.padding_idx].zero_()
 
+    def positional(self, typ: Tensor, grid: Tensor, joint: Tensor) -> Tensor:
+        """What a token carries besides its coordinates: its type (modality bias / learned query), its time on the
+        max_fps grid (bi-directional: one table for observations, one for the future), its joint identity.
+        Time and joint are separate embeddings, so a joint at a given time is encoded the same at every fps."""
+        return self.type_emb(typ) + self.time_emb(self.time_offset[typ] + grid) + self.joint_emb(joint)
+
     # ---------------------------------------------------------------- 1. which tokens exist
     def token_validity(self, b: Batch, inputs: Sequence[str] | None = None) -> tuple[dict[str, Tensor], Tensor]:
         """Valid observed tokens per modality, after input restriction and (in training) the dynamic masks.
@@ -186,7 +192,7 @@ class MultiTransmotion(nn.Module):
             if self.drop_tokens and ok is not None and typ != TRAJ_OBS and not bool(ok.any()):
                 continue  # nothing valid in this segment: skip building it at all
             types.append(torch.full((n,), typ))
-            times.append(self.time_offset[typ].cpu() + t)
+            times.append(t)
             jids.append(torch.full((n,), 2 * J) if j is None else j)
             if x is None:
                 feats.append(torch.zeros(R, n, N_FEATURES, device=dev))
@@ -215,8 +221,7 @@ class MultiTransmotion(nn.Module):
         typ, time, joint = typ_l[order], time_l[order], joint_l[order]
         f = torch.gather(feat, 1, order[..., None].expand(R, Lmax, N_FEATURES))
         is_traj = ((typ == TRAJ_OBS) | (typ == TRAJ_QUERY))[..., None]
-        h = (self.tokenizer(f) + self.type_emb(typ) + self.time_emb(time) + self.joint_emb(joint)
-             + is_traj * self.agent_emb(agent)[:, None, :])  # (R, Lmax, d)
+        h = self.tokenizer(f) + self.positional(typ, time, joint) + is_traj * self.agent_emb(agent)[:, None, :]
         h = self.emb_drop(h)
 
         # ---------------------------------------------------------------- 3. cross-modality transformer

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -87,3 +89,24 @@ class FakeWindowSet:
                                np.array([f"seq{i // 4}" for i in idx], object), idx.astype(np.int64),
                                (idx * 3).astype(np.int64), np.tile(np.arange(A), (W, 1)).astype(np.int64),
                                np.ones((W, A), bool), data, present)
+
+
+def make_synthetic_out(out: str | Path, dataset: str = "trajnetpp", size: int = 3, seed: int = 0,
+                       **synth: Any) -> Path:
+    """Demo data on disk: the converter's synthetic raw tree, converted into ``out`` with the last sequence held
+    out as ``test`` and the one before as ``val`` (when there are enough). Uses the project's converters."""
+    from converters.registry import get_converter
+    from unihumotion.convert import convert_dataset
+
+    out = Path(out)
+    raw = out.parent / f"{out.name}_raw_{dataset}"
+    cls = get_converter(dataset)
+    cls.synthesize(raw, seed=seed, size=size, **synth)
+    names = [r.name for r in cls(raw).sequences()]
+    split = ["train"]
+    if len(names) >= 2:
+        split.append(f"{names[-1]}=test")
+    if len(names) >= 3:
+        split.append(f"{names[-2]}=val")
+    convert_dataset(dataset, raw, out, split=tuple(split))
+    return out

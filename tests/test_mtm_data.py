@@ -1,0 +1,88 @@
+"""Data preparation: neighbours from observed frames only, normalisation, pose representations, batch plans."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mtm.config import Config
+from mtm.data import BatchPlan, prepare, select_neighbours
+from mtm.synthetic import FakeWindowSet
+
+
+def test_neighbours_use_observed_frames_only() -> None:
+    obs, T = 3, 6
+    traj = np.zeros((1, 4, T, 2), np.float32)
+    traj[0, 1, :, 0] = 1.0  # always 1 m away
+    traj[0, 2, :obs, 0] = 5.0  # far while observed ...
+    traj[0, 2, obs:, 0] = 0.1  # ... very close in the future (must not count)
+    traj[0, 3, :, 0] = 3.0
+    ok = np.ones((1, 4, T), bool)
+    sel = select_neighbours(traj, ok, np.ones((1, 4), bool), obs, n=2)
+    assert sel.tolist() == [[0, 1, 3]]
+    # an agent never seen during the observation is not a neighbour
+    ok[0, 1, :obs] = False
+    sel = select_neighbours(traj, ok, np.ones((1, 4), bool), obs, n=8)
+    assert sel.tolist() == [[0, 3, 2]]
+
+
+def test_normalisation_and_pose_displacement() -> None:
+    cfg = Config()
+    ws = FakeWindowSet(n=2, agents=3, obs=10, pred=20, fps=5.0)
+    wb = ws.batch([0, 1])
+    b = prepare(wb, cfg)
+    # the ego's last observed position is the origin
+    assert np.allclose(b.x["traj"][:, 0, -1].numpy(), 0.0, atol=1e-6)
+    assert np.allclose(b.origin.numpy(), wb.data["traj"][:, 0, 9], atol=1e-5)
+    # the ego's future target is in the same frame
+    assert np.allclose(b.y_traj.numpy(), wb.data["traj"][:, 0, 10:] - wb.data["traj"][:, 0, 9:10], atol=1e-5)
+    # pose: per-joint displacement since the last observed frame
+    assert np.allclose(b.x["pose3d"][:, :, -1].numpy(), 0.0, atol=1e-6)
+    want = wb.data["pose3d"][:, 0, 10:15] - wb.data["pose3d"][:, 0, 9:10]
+    assert np.allclose(b.y_pose.numpy(), want, atol=1e-5)
+    cfg.train.pose_mode = "root_relative"
+    r = prepare(wb, cfg)
+    assert np.allclose(r.y_pose[..., 0, :].numpy(), 0.0, atol=1e-6)
+    want = wb.data["pose3d"][:, 0, 10:15] - wb.data["pose3d"][:, 0, 10:15, :1]
+    assert np.allclose(r.y_pose.numpy(), want, atol=1e-5)
+
+
+def test_random_rotation_preserves_distances() -> None:
+    cfg = Config()
+    cfg.train.rotate = True
+    wb = FakeWindowSet(n=4, agents=2).batch(range(4))
+    a = prepare(wb, cfg)
+    b = prepare(wb, cfg, train=True, rng=np.random.default_rng(0))
+    assert not np.allclose(a.y_traj.numpy(), b.y_traj.numpy())
+    assert np.allclose(np.linalg.norm(a.y_traj.numpy(), axis=-1), np.linalg.norm(b.y_traj.numpy(), axis=-1), atol=1e-4)
+
+
+def test_nan_becomes_invalid_never_value() -> None:
+    cfg = Config()
+    b = prepare(FakeWindowSet(n=4, agents=3, missing=0.3).batch(range(4)), cfg)
+    for m in b.x:
+        assert np.isfinite(b.x[m].numpy()).all()
+        assert (~b.valid[m]).any()
+        assert (b.x[m].numpy()[~b.valid[m].numpy()] == 0).all()
+
+
+def test_batch_plan_weights_epochs_and_ranks() -> None:
+    plan = BatchPlan([100, 10], batch_size=8, seed=0, weights=[0.0, 1.0])
+    assert all(s == 1 for s, _ in plan.batches())  # weight 0: never drawn
+    plan = BatchPlan([50, 30], batch_size=8, seed=0)
+    e0 = [i.tolist() for _, i in plan.batches()]
+    plan.set_epoch(1)
+    e1 = [i.tolist() for _, i in plan.batches()]
+    plan.set_epoch(0)
+    assert e0 != e1 and e0 == [i.tolist() for _, i in plan.batches()]  # reshuffled per epoch, reproducible
+    r0 = BatchPlan([50, 30], 8, 0, rank=0, world=2).batches()
+    r1 = BatchPlan([50, 30], 8, 0, rank=1, world=2).batches()
+    assert len(r0) == len(r1) == len(BatchPlan([50, 30], 8, 0, rank=0, world=2))
+    both = [(s, i.tolist()) for s, i in r0] + [(s, i.tolist()) for s, i in r1]
+    full = [(s, i.tolist()) for s, i in BatchPlan([50, 30], 8, 0).batches()]
+    assert sorted(map(str, both)) == sorted(map(str, full[: len(both)]))
+
+
+def test_batch_plan_rejects_empty() -> None:
+    with pytest.raises(ValueError):
+        BatchPlan([], 4)
