@@ -139,16 +139,16 @@ class AmassConverter(Converter):
     options = (
         ConverterOption("skeleton", "path", None,
                         "mean SMPL-H skeleton npz (p3d0, parents), e.g. HisRepItself body_models/smpl_skeleton.npz"),
-        ConverterOption("body-model", "path", None,
+        ConverterOption("body_model", "path", None,
                         "SMPL-H model npz (J_regressor, v_template, shapedirs, kintree_table); uses each file's betas"),
         ConverterOption("local", "flag", False,
                         "HRI variant: zero the global rotation and drop the translation (root-relative joints)"),
     )
 
     def __init__(self, raw: str | Path, **options: Any):
-        options = {k.replace("_", "-"): v for k, v in options.items()}
+        options = {k.replace("-", "_"): v for k, v in options.items()}
         super().__init__(raw, **options)
-        skeleton, body_model = self.opts["skeleton"], self.opts["body-model"]
+        skeleton, body_model = self.opts["skeleton"], self.opts["body_model"]
         if not skeleton and not body_model:
             raise UnihumotionError(
                 "amass needs a skeleton for forward kinematics: pass --skeleton smpl_skeleton.npz (the mean "
@@ -175,8 +175,8 @@ class AmassConverter(Converter):
 
     def manifest_info(self) -> dict[str, Any]:
         info = super().manifest_info()
-        info.update({"skeleton": str(self.opts["skeleton"] or self.opts["body-model"]),
-                     "kinematics": "body model" if self.opts["body-model"] else "mean skeleton",
+        info.update({"skeleton": str(self.opts["skeleton"] or self.opts["body_model"]),
+                     "kinematics": "body model" if self.opts["body_model"] else "mean skeleton",
                      "local": bool(self.opts["local"])})
         return info
 
@@ -216,6 +216,11 @@ class AmassConverter(Converter):
             raise FormatError(f"trans must be ({poses.shape[0]}, 3) like poses, got {trans.shape}", path)
         _check_finite(poses, "poses", path)
         _check_finite(trans, "trans", path)
+        for key, arr, limit in (("poses", poses, 1e3), ("trans", trans, 1e5)):
+            big = np.abs(arr) > limit
+            if np.any(big):
+                raise FormatError(f"{key} value out of range (|x| > {limit:g})", path,
+                                  f"frame {int(np.argwhere(big)[0][0])}")
         fps = read_fps(data, path)
         betas = None
         if "betas" in data:

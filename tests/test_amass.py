@@ -125,7 +125,7 @@ def test_body_model_option(tmp_path):
     sd[:52, 1, 0] = 0.01 * rest[:, 1]  # beta 0 scales height by 1 %
     kin = np.vstack([np.where(parents < 0, 2**32 - 1, parents), np.arange(52)]).astype(np.int64)
     np.savez(tmp_path / "smplh.npz", J_regressor=jreg, v_template=vt, shapedirs=sd, kintree_table=kin)
-    conv = AmassConverter(raw, **{"body-model": tmp_path / "smplh.npz"})
+    conv = AmassConverter(raw, body_model=tmp_path / "smplh.npz")
     seq = conv.read(conv.sequences()[0])
     p = seq.agents[0].data["pose3d"].reshape(-1, 39, 3)
     assert np.all(np.isfinite(p[:, J["left_knee"]]))
