@@ -115,6 +115,7 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
     frame_settings = {s.setting: {**s.windows.setting.to_dict()} if hasattr(s.windows, "setting") and
                       hasattr(s.windows.setting, "to_dict") else {} for s in sources}
 
+    torch.manual_seed(t.seed)  # the same initial weights on every rank and every run
     model = MultiTransmotion(cfg.model, cfg.mask).to(device)
     if init is not None and ck is None:
         missing, unexpected = load_init(model, init)

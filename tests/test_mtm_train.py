@@ -1,0 +1,109 @@
+"""Training: checkpoint round trip, init reporting, exact resume, CLI train -> eval, 2-process torchrun on CPU."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from mtm.checkpoint import load_checkpoint, load_init, model_from_checkpoint
+from mtm.cli import main
+from mtm.config import load_config
+from mtm.data import load_batch, open_sources
+from mtm.model import MultiTransmotion
+from mtm.synthetic import make_synthetic_out
+from mtm.train import train
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_synthetic_out(tmp_path_factory.mktemp("mtm_train") / "out", size=3, frames=120, agents=6)
+
+
+def _cfg():
+    cfg = load_config("tiny")
+    cfg.train.batch_size = 32
+    cfg.train.save_every = 0
+    cfg.train.log_every = 1
+    return cfg
+
+
+def test_checkpoint_round_trip(out: Path, tmp_path: Path) -> None:
+    cfg = _cfg()
+    train(out, cfg, tmp_path / "run", max_steps=3, progress=False, log=lambda *_: None)
+    ck = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert ck["schema_version"].startswith("1.") and ck["config"]["model"]["d_model"] == 32
+    assert ck["frame_settings"]["trajnetpp"]["obs_frames"] == 9 and ck["step"] == 3
+    model, cfg2 = model_from_checkpoint(ck)
+    assert cfg2.to_dict() == cfg.to_dict()
+    src = open_sources(out, "test", setting="trajnetpp")[0]
+    b = load_batch(src, list(range(4)), cfg, train=False)
+    model.eval()
+    again, _ = model_from_checkpoint(load_checkpoint(tmp_path / "run" / "best.pt"))
+    again.eval()
+    assert torch.allclose(model(b)["traj"], again(b)["traj"])  # no val improvement after step 3 -> same weights
+    # --init into a different head size: mismatched keys are reported, the rest loads
+    cfg3 = load_config("tiny")
+    cfg3.model.k_modes = 3
+    other = MultiTransmotion(cfg3.model)
+    missing, unexpected = load_init(other, tmp_path / "run" / "last.pt")
+    heads = {"traj_head.weight", "traj_head.bias", "score_head.weight", "score_head.bias"}
+    assert set(missing) == heads and "traj_head.weight (shape)" in unexpected
+    assert torch.equal(other.tokenizer.weight, model.tokenizer.weight)
+
+
+def test_resume_gives_the_same_weights(out: Path, tmp_path: Path) -> None:
+    cfg = _cfg()
+    cfg.mask.enabled = True  # masks are random: resume must replay them
+    quiet = {"progress": False, "log": lambda *_: None}
+    train(out, cfg, tmp_path / "a", max_steps=12, **quiet)
+    r = train(out, cfg, tmp_path / "b", max_steps=12, stop_after=10, **quiet)  # killed after step 10 ...
+    assert r["stopped"]
+    train(out, cfg, tmp_path / "b", max_steps=12, resume=True, **quiet)  # ... and resumed
+    a, b = load_checkpoint(tmp_path / "a" / "last.pt"), load_checkpoint(tmp_path / "b" / "last.pt")
+    assert a["step"] == b["step"] == 12
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    la = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    lb = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    loss = lambda rows: [r["loss"] for r in rows if "loss" in r]  # noqa: E731
+    assert loss(la) == loss(lb)
+    assert any("val_score" in r for r in la)  # the run crossed an epoch: validation ran
+
+
+def test_cli_train_then_eval(out: Path, tmp_path: Path) -> None:
+    run = tmp_path / "cli"
+    r = CliRunner().invoke(main, ["train", "--data", str(out), "--config", "tiny", "--max-steps", "6", "--out", str(run),
+                                  "--no-progress"])
+    assert r.exit_code == 0, r.output
+    res = tmp_path / "e.json"
+    r = CliRunner().invoke(main, ["eval", "--checkpoint", str(run / "best.pt"), "--data", str(out), "--json", str(res)])
+    assert r.exit_code == 0, r.output
+    obj = json.loads(res.read_text())
+    assert obj["k"] == 6 and obj["samples"] > 0 and obj["min_ade"] <= obj["ade"] + 1e-9
+    pred = tmp_path / "p.parquet"
+    r = CliRunner().invoke(main, ["predict", "--checkpoint", str(run / "best.pt"), "--data", str(out), "--out", str(pred)])
+    assert r.exit_code == 0, r.output
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(pred)
+    assert t.num_rows == obj["samples"] and {"sequence", "ego", "start_frame", "traj", "scores"} <= set(t.column_names)
+
+
+def test_torchrun_two_processes_on_cpu(out: Path, tmp_path: Path) -> None:
+    run = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "mtm.cli",
+           "train", "--data", str(out), "--config", "tiny", "--max-steps", "3", "--out", str(run), "--no-progress"]
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=150)
+    assert p.returncode == 0, p.stderr[-3000:]
+    ck = load_checkpoint(run / "last.pt")
+    assert ck["world_size"] == 2 and ck["step"] == 3
