@@ -127,12 +127,15 @@ def validate(out: Path, no_physics: bool) -> None:
     """
     from .validate import validate as run_validate
 
-    with click.progressbar(length=1, label="validating", file=click.get_text_stream("stderr")) as bar:
-        def progress(i: int, n: int) -> None:
-            bar.length = n
-            bar.update(1)
+    if sys.stderr.isatty():
+        with click.progressbar(length=1, label="validating", file=click.get_text_stream("stderr")) as bar:
+            def progress(i: int, n: int) -> None:
+                bar.length = n
+                bar.update(1)
 
-        rep = run_validate(out, physics=not no_physics, progress=progress)
+            rep = run_validate(out, physics=not no_physics, progress=progress)
+    else:
+        rep = run_validate(out, physics=not no_physics)
     for w in rep.warnings:
         click.echo(f"warning: {w}")
     for e in rep.errors:

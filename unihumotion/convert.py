@@ -420,7 +420,9 @@ class _Bar:
 
 
 def _progress(enabled: bool, total: int, label: str) -> _Bar | _NoBar:
-    return _Bar(total, label) if enabled else _NoBar()
+    import sys
+
+    return _Bar(total, label) if enabled and sys.stderr.isatty() else _NoBar()
 
 
 def write_synth_marker(raw: Path, dataset: str, seed: int, size: int) -> None:
