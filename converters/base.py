@@ -16,6 +16,10 @@ from typing import Any, ClassVar
 from unihumotion.errors import UnihumotionError
 from unihumotion.sequence import Sequence
 
+SYNTH_MARKER = "UNIHUMOTION_SYNTHETIC.json"
+"""Written by ``unihumotion synth`` at the root of a synthetic raw tree (converters skip it when listing files;
+conversions record that the data are synthetic)."""
+
 
 @dataclass(frozen=True)
 class ConverterOption:

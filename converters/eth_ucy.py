@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from unihumotion.errors import FormatError
+from unihumotion.rawio import numbered_lines
 from unihumotion.schema import exact_fps
 from unihumotion.sequence import Sequence, tracks_from_points
 from unihumotion.synthetic import walking_crowd
@@ -123,25 +124,20 @@ RAW/
 def _read_numeric(path: Path, columns: int) -> tuple[np.ndarray, np.ndarray]:
     """Whitespace-separated numeric rows -> (N, columns) float64 and their line numbers; one clear error."""
     rows, lines = [], []
-    try:
-        fh = open(path, encoding="utf-8")
-    except OSError as err:
-        raise FormatError(f"cannot open: {err.strerror}", path) from None
-    with fh:
-        for lineno, line in enumerate(fh, 1):
-            parts = line.split()
-            if not parts:
-                continue
-            if len(parts) != columns:
-                raise FormatError(f"expected {columns} columns, found {len(parts)}", path, lineno)
-            try:
-                vals = [float(p) for p in parts]
-            except ValueError:
-                raise FormatError("non-numeric value", path, lineno) from None
-            if not all(np.isfinite(vals)):
-                raise FormatError("NaN or infinite value", path, lineno)
-            rows.append(vals)
-            lines.append(lineno)
+    for lineno, line in numbered_lines(path):
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) != columns:
+            raise FormatError(f"expected {columns} columns, found {len(parts)}", path, lineno)
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise FormatError("non-numeric value", path, lineno) from None
+        if not all(np.isfinite(vals)):
+            raise FormatError("NaN or infinite value", path, lineno)
+        rows.append(vals)
+        lines.append(lineno)
     if not rows:
         raise FormatError("no data rows", path)
     return np.array(rows, dtype=np.float64), np.array(lines, dtype=np.int64)
@@ -157,3 +153,4 @@ def _frame_step(frame: np.ndarray, ped: np.ndarray) -> int:
         return 1
     values, counts = np.unique(d, return_counts=True)
     return int(values[np.argmax(counts)])
+

@@ -43,6 +43,7 @@ from converters.base import Converter, SequenceRef
 from unihumotion import kinematics as K
 from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.joints import to_unified
+from unihumotion.rawio import read_text
 from unihumotion.safe_pickle import load_npz_member
 from unihumotion.sequence import AgentTrack, Sequence
 
@@ -67,12 +68,7 @@ def is_discarded(subject: str, action: str) -> bool:
 
 def parse_expmap(path: Path) -> np.ndarray:
     """Read an expmap txt into ``(T, 99)`` float64; any defect raises FormatError with the 1-based line."""
-    try:
-        text = path.read_bytes().decode("ascii")
-    except OSError as err:
-        raise FormatError(f"cannot read: {err.strerror or err}", path) from None
-    except UnicodeDecodeError as err:
-        raise FormatError(f"not an ASCII text file (byte {err.start})", path) from None
+    text = read_text(path, "ascii")
     lines = text.splitlines()
     while lines and not lines[-1].strip():
         lines.pop()

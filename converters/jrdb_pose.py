@@ -50,10 +50,11 @@ import numpy as np
 
 from unihumotion.errors import FormatError
 from unihumotion.joints import from_unified, to_unified
+from unihumotion.rawio import check_unique, load_json, read_text
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.synthetic_body import walk_path, walking_skeleton
 
-from .base import Converter, ConverterOption, SequenceRef
+from .base import SYNTH_MARKER, Converter, ConverterOption, SequenceRef
 
 FPS = 15
 CSV_STEP = 6
@@ -62,22 +63,11 @@ PANORAMA_W, PANORAMA_H = 3760, 480
 POSE_DIR = "labels/labels_2d_pose_stitched_coco"
 BOX3D_DIR = "labels/labels_3d"
 BOX2D_DIR = "labels/labels_2d_stitched"
-_IGNORED = {"UNIHUMOTION_SYNTHETIC.json"}  # the core's synthetic-data marker
+_IGNORED = {SYNTH_MARKER}
 _LABEL = re.compile(r"^pedestrian:(-?\d+)$")
 _FRAME = re.compile(r"^(\d+)\.(pcd|jpg|png)$")
 _CSV_COLUMNS = ("frame", "ped", "x", "y", "h", "w", "l", "rot_z", "bb_left", "bb_top", "bb_width", "bb_height")
 _BIG = 1e7
-
-
-def _load_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as err:
-        raise FormatError(f"not UTF-8 text: {err}", path) from None
-    except json.JSONDecodeError as err:
-        raise FormatError(f"invalid json: {err.msg}", path, err.lineno) from None
-    except (OSError, RecursionError) as err:
-        raise FormatError(f"cannot read: {err}", path) from None
 
 
 def _num(v: Any) -> bool:
@@ -133,10 +123,7 @@ class JrdbPoseConverter(Converter):
         if not refs:
             raise FormatError(f"no JRDB-Pose data found: expected {POSE_DIR}/<seq>.json, <seq>.json or "
                               "JRDB-Traj <seq>.csv", self.raw)
-        names = [r.name for r in refs]
-        if len(set(names)) != len(names):
-            dup = next(n for n in names if names.count(n) > 1)
-            raise FormatError(f"two raw files give the same sequence name {dup!r}", self.raw)
+        check_unique((r.name for r in refs), self.raw)
         return refs
 
     def read(self, ref: SequenceRef) -> Sequence:
@@ -147,7 +134,7 @@ class JrdbPoseConverter(Converter):
 
     # ------------------------------------------------------------------ pose json (+ labels)
     def _read_pose(self, ref: SequenceRef, path: Path) -> Sequence:
-        doc = _load_json(path)
+        doc = load_json(path)
         if not isinstance(doc, dict) or not isinstance(doc.get("annotations"), list):
             raise FormatError("expected a COCO json object with an 'annotations' list", path)
         cats = doc.get("categories")
@@ -210,7 +197,7 @@ class JrdbPoseConverter(Converter):
 
     @staticmethod
     def _read_box_labels(path: Path, per: dict[int, dict[int, dict[str, np.ndarray]]], kind: str) -> None:
-        doc = _load_json(path)
+        doc = load_json(path)
         if not isinstance(doc, dict) or not isinstance(doc.get("labels"), dict):
             raise FormatError("expected {\"labels\": {\"<frame file>\": [...]}}", path)
         for fname, items in doc["labels"].items():
@@ -246,12 +233,7 @@ class JrdbPoseConverter(Converter):
 
     # ------------------------------------------------------------------ JRDB-Traj csv
     def _read_csv(self, ref: SequenceRef, path: Path) -> Sequence:
-        try:
-            text = path.read_text(encoding="utf-8")
-        except UnicodeDecodeError as err:
-            raise FormatError(f"not UTF-8 text: {err}", path) from None
-        except OSError as err:
-            raise FormatError(f"cannot read: {err}", path) from None
+        text = read_text(path)
         ground = self.opts["csv_ground_z"]
         if ground is not None and not (isinstance(ground, (int, float)) and math.isfinite(ground)):
             raise FormatError(f"--csv-ground-z must be a finite number, got {ground!r}", path)

@@ -51,6 +51,7 @@ import numpy as np
 
 from unihumotion.errors import FormatError
 from unihumotion.joints import convention, from_unified, to_unified
+from unihumotion.rawio import load_json
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.synthetic_body import walk_path, walking_skeleton
 
@@ -128,14 +129,7 @@ def _quiet() -> Iterator[None]:
 
 def _load_rows(path: Path) -> np.ndarray:
     """The N x 10 matrix of one JTA json as float64, validated; FormatError naming the file and row."""
-    try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as err:
-        raise FormatError(f"not UTF-8 text: {err}", path) from None
-    except json.JSONDecodeError as err:
-        raise FormatError(f"invalid json: {err.msg}", path, err.lineno) from None
-    except OSError as err:
-        raise FormatError(f"cannot read: {err}", path) from None
+    raw = load_json(path)
     if not isinstance(raw, list):
         raise FormatError(f"expected a list of rows (N x 10), got {type(raw).__name__}", path)
     if not raw:

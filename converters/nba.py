@@ -43,9 +43,10 @@ from typing import Any
 import numpy as np
 
 from unihumotion.errors import FormatError
+from unihumotion.rawio import check_unique, load_json
 from unihumotion.sequence import AgentTrack, Sequence
 
-from .base import Converter, ConverterOption, SequenceRef
+from .base import SYNTH_MARKER, Converter, ConverterOption, SequenceRef
 
 FT = 0.3048
 LED_FPS = 5
@@ -54,7 +55,7 @@ BALL_DIAMETER = 0.24
 COURT_LENGTH_FT, COURT_WIDTH_FT = 94.0, 50.0
 _LED = re.compile(r"^nba_(train|test).*\.npy$")
 _MAX_ABS_FT = 1e4
-_IGNORED = {"UNIHUMOTION_SYNTHETIC.json"}  # the core's synthetic-data marker
+_IGNORED = {SYNTH_MARKER}
 
 
 def _open_npy(path: Path) -> np.ndarray:
@@ -149,10 +150,7 @@ class NbaConverter(Converter):
         if not refs:
             raise FormatError("no NBA data found: expected nba_train*.npy / nba_test*.npy (LED), SportVU game "
                               "json or raw play .npy files", self.raw)
-        names = [r.name for r in refs]
-        if len(set(names)) != len(names):
-            dup = next(n for n in names if names.count(n) > 1)
-            raise FormatError(f"two raw sources give the same sequence name {dup!r}", self.raw)
+        check_unique((r.name for r in refs), self.raw)
         return refs
 
     # ------------------------------------------------------------------ reading
@@ -316,14 +314,7 @@ def _safe(name: str) -> str:
 
 
 def _load_game(path: Path) -> dict[str, Any]:
-    try:
-        game = json.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError as err:
-        raise FormatError(f"not UTF-8 text: {err}", path) from None
-    except json.JSONDecodeError as err:
-        raise FormatError(f"invalid json: {err.msg}", path, err.lineno) from None
-    except (OSError, RecursionError) as err:
-        raise FormatError(f"cannot read: {err}", path) from None
+    game = load_json(path)
     if not isinstance(game, dict):
         raise FormatError("a SportVU game must be a json object", path)
     for key in ("gameid", "events"):

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from unihumotion.errors import FormatError
+from unihumotion.rawio import check_unique, numbered_lines
 from unihumotion.schema import exact_fps
 from unihumotion.sequence import Sequence, tracks_from_points
 from unihumotion.synthetic import walking_crowd
@@ -61,11 +62,7 @@ RAW/
         refs = [SequenceRef(_split_of(f, root), f.stem, str(f)) for f in files]
         if not refs:
             raise FormatError("no .ndjson files found", self.raw)
-        seen: set[tuple[str, str]] = set()
-        for r in refs:
-            if (r.split, r.name) in seen:
-                raise FormatError(f"two files named {r.name}.ndjson in split {r.split}", self.raw)
-            seen.add((r.split, r.name))
+        check_unique((f"{r.split}/{r.name}" for r in refs), self.raw)
         return refs
 
     def read(self, ref: SequenceRef) -> Sequence:
@@ -73,48 +70,43 @@ RAW/
         rows: list[tuple[int, int, float, float, int]] = []
         fps_seen: set[float] = set()
         steps: set[int] = set()
-        try:
-            fh = open(path, encoding="utf-8")
-        except OSError as err:
-            raise FormatError(f"cannot open: {err.strerror}", path) from None
-        with fh:
-            for lineno, line in enumerate(fh, 1):
-                if not line.strip():
-                    continue
+        for lineno, line in numbered_lines(path):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError as err:
+                raise FormatError(f"malformed JSON ({err.msg})", path, lineno) from None
+            if not isinstance(rec, dict):
+                raise FormatError("expected a scene or track record", path, lineno)
+            if "track" in rec:
+                t = rec["track"]
                 try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError as err:
-                    raise FormatError(f"malformed JSON ({err.msg})", path, lineno) from None
-                if not isinstance(rec, dict):
-                    raise FormatError("expected a scene or track record", path, lineno)
-                if "track" in rec:
-                    t = rec["track"]
-                    try:
-                        f, p, x, y = t["f"], t["p"], t["x"], t["y"]
-                    except (KeyError, TypeError):
-                        raise FormatError("track record needs f, p, x, y", path, lineno) from None
-                    if not all(isinstance(v, int) and not isinstance(v, bool) for v in (f, p)):
-                        raise FormatError("track f and p must be integers", path, lineno)
-                    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (x, y)):
-                        raise FormatError("track x and y must be numbers", path, lineno)
-                    if not (np.isfinite(x) and np.isfinite(y)):
-                        raise FormatError("track x or y is not finite", path, lineno)
-                    rows.append((p, f, float(x), float(y), lineno))
-                elif "scene" in rec:
-                    s = rec["scene"]
-                    try:
-                        start, end, fps = s["s"], s["e"], s["fps"]
-                        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (start, end, fps)):
-                            raise TypeError
-                    except (KeyError, TypeError):
-                        raise FormatError("scene record needs numeric s, e, fps", path, lineno) from None
-                    if not (fps > 0 and np.isfinite(fps)):
-                        raise FormatError(f"scene fps must be positive, got {fps}", path, lineno)
-                    fps_seen.add(float(fps))
-                    if (end - start) % 20 == 0 and end > start:
-                        steps.add(int((end - start) // 20))
-                else:
-                    raise FormatError("expected a scene or track record", path, lineno)
+                    f, p, x, y = t["f"], t["p"], t["x"], t["y"]
+                except (KeyError, TypeError):
+                    raise FormatError("track record needs f, p, x, y", path, lineno) from None
+                if not all(isinstance(v, int) and not isinstance(v, bool) for v in (f, p)):
+                    raise FormatError("track f and p must be integers", path, lineno)
+                if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (x, y)):
+                    raise FormatError("track x and y must be numbers", path, lineno)
+                if not (np.isfinite(x) and np.isfinite(y)):
+                    raise FormatError("track x or y is not finite", path, lineno)
+                rows.append((p, f, float(x), float(y), lineno))
+            elif "scene" in rec:
+                s = rec["scene"]
+                try:
+                    start, end, fps = s["s"], s["e"], s["fps"]
+                    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (start, end, fps)):
+                        raise TypeError
+                except (KeyError, TypeError):
+                    raise FormatError("scene record needs numeric s, e, fps", path, lineno) from None
+                if not (fps > 0 and np.isfinite(fps)):
+                    raise FormatError(f"scene fps must be positive, got {fps}", path, lineno)
+                fps_seen.add(float(fps))
+                if (end - start) % 20 == 0 and end > start:
+                    steps.add(int((end - start) // 20))
+            else:
+                raise FormatError("expected a scene or track record", path, lineno)
         if not rows:
             raise FormatError("no track records", path)
         if len(fps_seen) > 1:
@@ -150,4 +142,5 @@ RAW/
             lines += [{"track": {"f": f * 10, "p": p, "x": round(float(x), 2), "y": round(float(y), 2)}}
                       for f, p, x, y in recs]
             (raw / f"synth_crowd_{i:04d}.ndjson").write_text("".join(json.dumps(r) + "\n" for r in lines))
+
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import pyarrow as pa
 
-from converters.base import Converter, SequenceRef
+from converters.base import SYNTH_MARKER, Converter, SequenceRef
 from converters.registry import get_converter
 
 from .errors import UnihumotionError
@@ -36,9 +36,6 @@ from .shards import (
 )
 from .tables import sequence_table
 from .windows import window_table
-
-SYNTH_MARKER = "UNIHUMOTION_SYNTHETIC.json"
-"""Written by ``unihumotion synth`` at the root of a synthetic raw tree; conversions record it."""
 
 
 def parse_split_overrides(split: str | tuple[str, ...] | list[str] | None) -> tuple[str | None, dict[str, str]]:

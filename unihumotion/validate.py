@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -170,10 +171,11 @@ def _check_bones(rep: Report, s, pose3d, seq, agent, tolerance: float) -> None:
     bad, total = 0, 0
     for g in range(inverse.max() + 1):
         lg = lengths[inverse == g]
-        med = np.nanmedian(lg, axis=0) if np.isfinite(lg).any() else None
-        if med is None:
+        if not np.isfinite(lg).any():
             continue
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # bones an agent never shows are all-NaN
+            med = np.nanmedian(lg, axis=0)
             dev = np.abs(lg - med) / med
         finite = np.isfinite(dev)
         total += int(finite.sum())
