@@ -71,7 +71,8 @@ class Block(nn.Module):
         q = self.q(hq).view(N, -1, self.n_heads, d // self.n_heads).transpose(1, 2)  # (N, H, Lq, dh)
         k, v = self.kv(h).view(N, L, 2, self.n_heads, d // self.n_heads).permute(2, 0, 3, 1, 4)  # (N, H, L, dh)
         mask = None if bool(key_ok.all()) else key_ok[:, None, None, :]  # broadcast, never an L x L tensor
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0)
+        # no dropout on attention weights: it would force the slow math kernel (residual dropout only)
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
         x = resid + self.drop(self.proj(y.transpose(1, 2).reshape(N, -1, d)))
         return x + self.drop(self.mlp(self.ln2(x)))
 
@@ -213,32 +214,42 @@ class MultiTransmotion(nn.Module):
             feat = feat * ok[..., None]
             ok = ((typ_l != POSE3D_QUERY)[None, :] | ok) & (feat.new_ones(R, 1) > 0)
 
-        # pack: valid tokens first (stable, so layout order is kept), trimmed to the longest agent
+        # pack: valid tokens first (stable, so layout order is kept). Agents are bucketed by token count so that a
+        # trajectory-only neighbour is not padded to the ego's pose length; each bucket is trimmed to its longest.
         counts = ok.sum(1)
-        Lmax = int(counts.max())
-        order = torch.argsort((~ok).to(torch.int8), dim=1, stable=True)[:, :Lmax]  # (R, Lmax) layout positions
-        key_ok = torch.arange(Lmax, device=dev)[None, :] < counts[:, None]
-        typ, time, joint = typ_l[order], time_l[order], joint_l[order]
-        f = torch.gather(feat, 1, order[..., None].expand(R, Lmax, N_FEATURES))
-        is_traj = ((typ == TRAJ_OBS) | (typ == TRAJ_QUERY))[..., None]
-        h = self.tokenizer(f) + self.positional(typ, time, joint) + is_traj * self.agent_emb(agent)[:, None, :]
-        h = self.emb_drop(h)
-
-        # ---------------------------------------------------------------- 3. cross-modality transformer
-        for blk in self.cmt:
-            h = blk(h, key_ok)
+        is_social = torch.zeros(N_TYPES, dtype=torch.bool, device=dev)
+        is_social[list(SOCIAL_TYPES)] = True
+        toks, tok_rows, tok_layout = [], [], []
+        for rows_b in self._buckets(counts):
+            nb, Lb = rows_b.numel(), int(counts[rows_b].max())
+            order = torch.argsort((~ok[rows_b]).to(torch.int8), dim=1, stable=True)[:, :Lb]  # (nb, Lb) layout positions
+            key_ok = torch.arange(Lb, device=dev)[None, :] < counts[rows_b, None]
+            typ = typ_l[order]
+            f = torch.gather(feat[rows_b], 1, order[..., None].expand(nb, Lb, N_FEATURES))
+            is_traj = ((typ == TRAJ_OBS) | (typ == TRAJ_QUERY))[..., None]
+            h = self.tokenizer(f) + self.positional(typ, time_l[order], joint_l[order]) \
+                + is_traj * self.agent_emb(agent[rows_b])[:, None, :]  # (nb, Lb, d)
+            h = self.emb_drop(h)
+            # ------------------------------------------------------------ 3. cross-modality transformer
+            for blk in self.cmt:
+                h = blk(h, key_ok)
+            social = key_ok & is_social[typ]  # trajectory and 3D-pose tokens go on
+            toks.append(h[social])
+            tok_rows.append(rows_b[:, None].expand(nb, Lb)[social])
+            tok_layout.append(order[social])
 
         # ---------------------------------------------------------------- 4. social transformer
-        social = key_ok & torch.isin(typ, torch.tensor(SOCIAL_TYPES, device=dev))  # (R, Lmax)
-        tok = h[social]  # (N, d), ordered by (scene, agent, position): each scene's ego comes first
-        tok_scene = scene[:, None].expand(R, Lmax)[social]
-        tok_layout = order[social]
-        tok_ego = (agent[:, None].expand(R, Lmax) == 0)[social]
+        tok, tok_row, tok_layout = torch.cat(toks), torch.cat(tok_rows), torch.cat(tok_layout)
+        key = tok_row * (tok_layout.max() + 1) + tok_layout
+        srt = torch.argsort(key)  # ordered by (scene, agent, layout position): each scene's ego comes first
+        tok, tok_row, tok_layout = tok[srt], tok_row[srt], tok_layout[srt]
+        tok_scene = scene[tok_row]
+        tok_ego = agent[tok_row] == 0
         per_scene = torch.bincount(tok_scene, minlength=B)
         start = per_scene.cumsum(0) - per_scene
         pos = torch.arange(tok.shape[0], device=dev) - start[tok_scene]
         Ls = int(per_scene.max())
-        s = h.new_zeros(B, Ls, d)
+        s = tok.new_zeros(B, Ls, d)
         s[tok_scene, pos] = tok
         s_ok = torch.arange(Ls, device=dev)[None, :] < per_scene[:, None]
         n_ego = int(torch.bincount(tok_scene[tok_ego], minlength=B).max())
@@ -266,6 +277,20 @@ class MultiTransmotion(nn.Module):
             out["pose"] = pose.view(B, Tpp, J, 3)  # (B, Tpp, J, 3)
             out["pose_valid"] = pose_q  # which joints were predicted
         return out
+
+    def _buckets(self, counts: Tensor) -> list[Tensor]:
+        """Row indices grouped by similar token count (sorted; a new group when the count grows past 1.5x the
+        group's smallest), so padding inside a group stays small. One group when everything is alike."""
+        if not self.drop_tokens:
+            return [torch.arange(counts.numel(), device=counts.device)]
+        srt = torch.argsort(counts)
+        c = counts[srt].tolist()
+        groups, start = [], 0
+        for i in range(1, len(c) + 1):
+            if i == len(c) or c[i] > 1.5 * c[start] + 8:
+                groups.append(srt[start:i])
+                start = i
+        return groups
 
     def num_params(self) -> int:
         return sum(p.numel() for p in self.parameters())

@@ -150,7 +150,7 @@ def test_real_expmap_bone_lengths_match_the_skeleton():
     for ref in refs:
         p = conv.read(ref).agents[0].data["pose3d"].reshape(-1, 39, 3).astype(np.float64)
         got = np.linalg.norm(p[:, J["left_knee"]] - p[:, J["left_hip"]], axis=1)
-        assert np.abs(got - np.linalg.norm(off[H["LeftLeg"]])).max() < 1e-4
+        assert np.abs(got - np.linalg.norm(off[H["left_knee"]])).max() < 1e-4
         for a, b in rigid_bones():
             sa, sb = conv_map[a], conv_map[b]
             assert K.H36M_PARENTS[sb] == sa
