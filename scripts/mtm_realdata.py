@@ -1,0 +1,75 @@
+"""Real-data experiment (docs/results.md): convert the real Trajnet++ and ETH/UCY samples with crowds_zara01 held out
+as the test split (in both, since it is the same scene), train for at most N minutes, evaluate against constant
+velocity on the held-out file.
+
+    .venv/bin/python scripts/mtm_realdata.py --work /tmp/mtm_real --minutes 14
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+HELD_OUT = "crowds_zara01"
+
+
+def sample_data() -> Path:
+    env = os.environ.get("UNIHUMOTION_SAMPLE_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
+
+
+def convert(work: Path) -> Path:
+    from converters.registry import get_converter
+    from unihumotion.convert import convert_dataset
+
+    out = work / "out"
+    if out.exists():
+        return out
+    for name in ("trajnetpp", "eth_ucy"):
+        raw = sample_data() / name
+        seqs = [r.name for r in get_converter(name)(raw).sequences()]
+        held = [s for s in seqs if HELD_OUT in s]
+        print(name, "sequences:", seqs, "held out:", held, flush=True)
+        convert_dataset(name, raw, out, split=("train", *[f"{s}=test" for s in held]))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--work", default="/tmp/mtm_real")
+    ap.add_argument("--minutes", type=float, default=14.0)
+    ap.add_argument("--config", default=str(Path(__file__).with_name("mtm_realdata.toml")))
+    ap.add_argument("--max-steps", type=int, default=0)
+    a = ap.parse_args()
+    work = Path(a.work)
+    out = convert(work)
+    mtm = [sys.executable, "-m", "mtm.cli"]
+    run = work / "run"
+    cmd = mtm + ["train", "--data", str(out), "--config", a.config, "--out", str(run), "--max-minutes", str(a.minutes),
+                 "--no-progress"]
+    if a.max_steps:
+        cmd += ["--max-steps", str(a.max_steps)]
+    subprocess.run(cmd, check=True)
+    results = {}
+    for ds, setting in (("trajnetpp", "trajnetpp"), ("eth_ucy", "eth_ucy"), ("eth_ucy", "trajnetpp")):
+        for model in ("mtm", "cv"):
+            j = work / f"{ds}_{setting}_{model}.json"
+            args = ["eval", "--data", str(out), "--split", "test", "--datasets", ds, "--setting", setting, "--json", str(j)]
+            args += ["--checkpoint", str(run / "best.pt")] if model == "mtm" else ["--model", "cv", "--config", a.config]
+            subprocess.run(mtm + args, check=True)
+            results[f"{ds}/{setting}/{model}"] = json.loads(j.read_text())
+    (work / "summary.json").write_text(json.dumps(results, indent=2))
+    print("| data / setting | model | samples | ADE | FDE | minADE@K | minFDE@K |")
+    print("|---|---|---|---|---|---|---|")
+    for key, r in results.items():
+        ds, st, model = key.split("/")
+        print(f"| {ds} / {st} | {model} | {r['samples']} | {r['ade']:.3f} | {r['fde']:.3f} | {r['min_ade']:.3f} "
+              f"| {r['min_fde']:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
