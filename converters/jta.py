@@ -259,10 +259,11 @@ class JtaConverter(Converter):
         }
 
     @classmethod
-    def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1, frames: int = 270) -> None:
+    def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1, frames: int = 270, people: int | None = None) -> None:
         """Write ``annotations/{train,val,test}/seq_N.json`` with walking 22-joint people (constant bones).
 
-        ``size`` sequences in train and ``max(1, size // 2)`` in val and test; ``frames`` frames each at 30 fps.
+        ``size`` sequences in train and ``max(1, size // 2)`` in val and test; ``frames`` frames each at 30 fps;
+        ``people`` walkers per sequence (default 3 to 5; the real JTA has tens).
         """
         raw = Path(raw)
         rng = np.random.default_rng(seed)
@@ -272,15 +273,15 @@ class JtaConverter(Converter):
             folder = raw / "annotations" / split
             folder.mkdir(parents=True, exist_ok=True)
             for _ in range(counts[split]):
-                rows = _synth_sequence(rng, frames)
+                rows = _synth_sequence(rng, frames, people)
                 (folder / f"seq_{number}.json").write_text(json.dumps(rows, separators=(",", ":")), encoding="utf-8")
                 number += 1
 
 
-def _synth_sequence(rng: np.random.Generator, frames: int) -> list[list[float | int]]:
-    """Rows of one synthetic JTA sequence: 3-5 walkers in front of a level camera 1.6 m above the floor."""
+def _synth_sequence(rng: np.random.Generator, frames: int, people: int | None = None) -> list[list[float | int]]:
+    """Rows of one synthetic JTA sequence: walkers in front of a level camera 1.6 m above the floor."""
     rows: list[list[float | int]] = []
-    n = int(rng.integers(3, 6))
+    n = int(rng.integers(3, 6)) if people is None else people
     for pid in range(n):
         start = (float(rng.uniform(-5, 5)), float(rng.uniform(7, 16)))
         heading = float(rng.choice([0.0, np.pi]) + rng.normal(0, 0.4))

@@ -66,3 +66,13 @@ def test_missing_joints_stay_missing():
     p = data["pose3d"].reshape(-1, 39, 3)
     assert np.isnan(p[:, 5]).all() and present["pose3d"].all()
     assert np.isnan(p[1, 7]).all() and np.isnan(p[2, 7]).all() and not np.isnan(p[0, 7]).any()
+
+
+def test_same_rate_fast_path_matches_the_general_path():
+    rng = np.random.default_rng(4)
+    xy = rng.normal(size=(8, 2)).astype(np.float32)
+    fast = resample_agent(track(range(3, 11), xy), Fraction(5), Fraction(5))
+    gappy = resample_agent(track([3, 4, 5, 6, 7, 8, 9, 10, 14], np.vstack([xy, xy[:1]])), Fraction(5), Fraction(5))
+    assert np.array_equal(fast[0], np.arange(3, 11)) and np.array_equal(fast[1]["traj"], xy)
+    assert np.array_equal(gappy[0], np.arange(3, 11).tolist() + [14])  # gap of 3 > max_gap: not filled
+    assert np.array_equal(gappy[1]["traj"][:8], xy)

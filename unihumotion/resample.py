@@ -34,6 +34,11 @@ def resample_agent(
     schema = get_schema()
     ratio = Fraction(source_fps) / Fraction(target_fps)  # source samples per target frame = a / b
     a, b = ratio.numerator, ratio.denominator
+    f = track.frames
+    if a == b == 1 and len(f) and f[-1] - f[0] == len(f) - 1 and all(m.all() for m in track.present.values()):
+        # same rate, no gaps, every modality on every frame: the general path below would copy every row
+        return f.copy(), {n: v.astype(np.float32, copy=True) for n, v in track.data.items()}, \
+            {n: np.ones(len(f), dtype=bool) for n in track.data}
     per_mod: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for name, values in track.data.items():
         mask = track.present[name]

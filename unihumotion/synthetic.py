@@ -38,23 +38,26 @@ def walking_crowd(
     vel = np.zeros((num_agents, 2))
     out = np.full((num_frames, num_agents, 2), np.nan)
     for t in range(num_frames):
-        alive = (start <= t) & (t < end)
-        to_goal = goal - pos
+        idx = np.flatnonzero((start <= t) & (t < end))  # only the agents in the scene interact
+        if len(idx) == 0:
+            continue
+        p, v = pos[idx], vel[idx]
+        to_goal = goal[idx] - p
         dist = np.linalg.norm(to_goal, axis=1, keepdims=True) + 1e-9
-        desired = to_goal / dist * pref[:, None]
-        force = (desired - vel) / 0.5
-        diff = pos[:, None, :] - pos[None, :, :]
-        d = np.linalg.norm(diff, axis=2) + np.eye(num_agents) * 1e6
-        both = alive[:, None] & alive[None, :]
-        rep = np.where(both, 2.0 * np.exp(-(d - 0.6) / 0.3), 0.0)
+        desired = to_goal / dist * pref[idx, None]
+        force = (desired - v) / 0.5
+        diff = p[:, None, :] - p[None, :, :]
+        d = np.linalg.norm(diff, axis=2) + np.eye(len(idx)) * 1e6
+        rep = 2.0 * np.exp(-(d - 0.6) / 0.3)
         force += (rep[:, :, None] * diff / d[:, :, None]).sum(axis=1)
-        vel = vel + force * dt
-        speed = np.linalg.norm(vel, axis=1, keepdims=True)
-        vel = np.where(speed > 1.3 * pref[:, None], vel / speed * 1.3 * pref[:, None], vel)
-        pos = np.where(alive[:, None], pos + vel * dt, pos)
-        reached = dist[:, 0] < 0.5
-        goal[reached] = rng.uniform(-area / 2, area / 2, size=(int(reached.sum()), 2))
-        out[t, alive] = pos[alive]
+        v = v + force * dt
+        speed = np.linalg.norm(v, axis=1, keepdims=True)
+        cap = 1.3 * pref[idx, None]
+        v = np.where(speed > cap, v / speed * cap, v)
+        pos[idx], vel[idx] = p + v * dt, v
+        reached = idx[dist[:, 0] < 0.5]
+        goal[reached] = rng.uniform(-area / 2, area / 2, size=(len(reached), 2))
+        out[t, idx] = pos[idx]
     tracks = []
     for i in range(num_agents):
         frames = np.arange(start[i], end[i], dtype=np.int64)
