@@ -41,14 +41,12 @@ from __future__ import annotations
 import json
 import math
 import re
-import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from unihumotion import kinematics as K
 from unihumotion.errors import FormatError
 from unihumotion.joints import convention, from_unified, to_unified
 from unihumotion.rawio import load_json
@@ -85,46 +83,6 @@ def project(cam: np.ndarray) -> np.ndarray:
     """Pinhole projection of camera points (..., 3) with the JTA intrinsics, to pixels (..., 2)."""
     z = cam[..., 2]
     return np.stack([FX * cam[..., 0] / z + CX, FY * cam[..., 1] / z + CY], axis=-1)
-
-
-def boxes_from_joints(world: np.ndarray) -> np.ndarray:
-    """3D boxes (T, 7) ``cx, cy, cz, l, w, h, yaw`` from JTA joints in the world frame (T, 22, 3).
-
-    The yaw is the hip line's normal (left_hip - right_hip rotated by -90 degrees). Rows with a missing hip or
-    no joint at all are NaN.
-    """
-    hips = world[:, _J["left_hip"], :2] - world[:, _J["right_hip"], :2]
-    yaw = np.arctan2(-hips[:, 0], hips[:, 1])
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    x, y = world[..., 0], world[..., 1]
-    fwd = c * x + s * y
-    lat = -s * x + c * y
-    with np.errstate(all="ignore"), _quiet():
-        f0, f1 = np.nanmin(fwd, axis=1), np.nanmax(fwd, axis=1)
-        l0, l1 = np.nanmin(lat, axis=1), np.nanmax(lat, axis=1)
-        z0, z1 = np.nanmin(world[..., 2], axis=1), np.nanmax(world[..., 2], axis=1)
-    fm, lm = (f0 + f1) / 2, (l0 + l1) / 2
-    cx = c[:, 0] * fm - s[:, 0] * lm
-    cy = s[:, 0] * fm + c[:, 0] * lm
-    out = np.stack([cx, cy, (z0 + z1) / 2, f1 - f0, l1 - l0, z1 - z0, yaw], axis=-1)
-    out[~np.all(np.isfinite(out), axis=1)] = np.nan
-    return out
-
-
-def boxes_2d(pix: np.ndarray) -> np.ndarray:
-    """2D boxes (T, 4) ``left, top, width, height`` from pixel joints (T, J, 2); NaN where no joint."""
-    with np.errstate(all="ignore"), _quiet():
-        u0, u1 = np.nanmin(pix[..., 0], axis=1), np.nanmax(pix[..., 0], axis=1)
-        v0, v1 = np.nanmin(pix[..., 1], axis=1), np.nanmax(pix[..., 1], axis=1)
-    return np.stack([u0, v0, u1 - u0, v1 - v0], axis=-1)
-
-
-@contextmanager
-def _quiet() -> Iterator[None]:
-    """Silence numpy's all-NaN-slice RuntimeWarning."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        yield
 
 
 def _load_rows(path: Path) -> np.ndarray:
@@ -232,20 +190,16 @@ class JtaConverter(Converter):
             cam[inv, jt] = r[:, 5:8]
             pix[inv, jt] = r[:, 3:5]
             vis[inv, jt, 0] = ((r[:, 8] == 0) & (r[:, 9] == 0)).astype(np.float64)
-            world = camera_to_world(cam)
-            pose3d = to_unified(world, "jta")
-            traj = pose3d[:, 0, :2]
+            body = K.body_modalities(to_unified(camera_to_world(cam), "jta"))  # pose3d, traj, bbox3d
             agents.append(AgentTrack(
                 agent=int(person[a]),
                 agent_type="pedestrian",
                 frames=frames,
                 data={
-                    "pose3d": pose3d,
+                    **body,
                     "pose2d": to_unified(pix, "jta"),
                     "visibility": to_unified(vis, "jta")[..., 0],
-                    "traj": traj,
-                    "bbox3d": boxes_from_joints(world),
-                    "bbox2d": boxes_2d(pix),
+                    "bbox2d": K.bbox2d_from_points(pix),
                 },
             ))
         return Sequence(self.name, ref.split, ref.name, FPS, agents,

@@ -355,7 +355,7 @@ def bbox3d_from_joints(joints: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """``(T, 7)`` boxes (cx, cy, cz, l, w, h, yaw) tight around ``(T, J, 3)`` joints (NaN joints ignored).
 
     The box is aligned with the heading ``yaw``: ``l`` along it, ``w`` across it, ``h`` vertical. Rows with no
-    finite joint are NaN.
+    finite joint, or no finite heading, are NaN.
     """
     pts = np.asarray(joints, dtype=np.float64)
     yaw = np.asarray(yaw, dtype=np.float64)
@@ -379,6 +379,7 @@ def bbox3d_from_joints(joints: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     out[ok, 4] = s1 - s0
     out[ok, 5] = z1 - z0
     out[ok, 6] = yaw[ok]
+    out[~np.all(np.isfinite(out), axis=1)] = np.nan  # e.g. no hips, so no heading: no box at all
     return out
 
 
