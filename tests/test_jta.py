@@ -10,9 +10,8 @@ import pytest
 
 from converters.jta import CAM_TO_WORLD, FX, JtaConverter, camera_to_world
 from unihumotion.errors import FormatError
-from unihumotion.joints import from_unified, to_unified
+from unihumotion.joints import bone_lengths, from_unified, to_unified
 from unihumotion.schema import get_schema
-from unihumotion.synthetic_body import bone_lengths
 
 
 @pytest.fixture(scope="module")

@@ -49,3 +49,11 @@ def from_unified(points: np.ndarray, target: str) -> np.ndarray:
 def mapped_joints(source: str) -> np.ndarray:
     """Boolean mask (39,) of the unified joints that convention ``source`` fills."""
     return np.array([s is not None for s in convention(source).to_unified])
+
+
+def bone_lengths(points: np.ndarray, rigid_only: bool = True) -> np.ndarray:
+    """Lengths ``(..., B)`` of the schema's bones (rigid ones by default) for unified joints ``(..., 39, 3)``."""
+    bones = [(a, b) for a, b, rigid in get_schema().bones if rigid or not rigid_only]
+    a = np.array([p for p, _ in bones])
+    b = np.array([q for _, q in bones])
+    return np.linalg.norm(points[..., a, :] - points[..., b, :], axis=-1)

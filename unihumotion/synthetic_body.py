@@ -171,11 +171,3 @@ def walking_skeleton(
     out[..., 1] = positions[:, 1:2] + sn * x + c * y
     out[..., 2] += ground
     return out
-
-
-def bone_lengths(points: np.ndarray, rigid_only: bool = True) -> np.ndarray:
-    """Lengths ``(..., B)`` of the schema's bones (rigid ones by default) for unified joints ``(..., 39, 3)``."""
-    bones = [(a, b) for a, b, rigid in get_schema().bones if rigid or not rigid_only]
-    a = np.array([p for p, _ in bones])
-    b = np.array([q for _, q in bones])
-    return np.linalg.norm(points[..., a, :] - points[..., b, :], axis=-1)

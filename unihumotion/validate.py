@@ -11,6 +11,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .errors import UnihumotionError
+from .joints import bone_lengths
 from .manifest import Manifest
 from .schema import exact_fps, get_schema
 from .shards import TRACKS_DIR, WINDOWS_DIR, read_track_shard, sha256_file
@@ -153,19 +154,12 @@ def _check_speeds(rep: Report, s, table: pa.Table, traj, same_agent, frame, fps)
         (rep.error if n_bad > PHYSICS_ERROR_SHARE * n else rep.warn)(s.path, msg)
 
 
-def bone_lengths(pose: np.ndarray) -> np.ndarray:
-    """(N, 39*3) poses -> (N, B) lengths of the schema's rigid bones (NaN where a joint is missing)."""
-    schema = get_schema()
-    rigid = [(a, b) for a, b, r in schema.bones if r]
-    p = pose.reshape(-1, schema.num_joints, 3)
-    return np.stack([np.linalg.norm(p[:, a] - p[:, b], axis=1) for a, b in rigid], axis=1)
-
-
 def _check_bones(rep: Report, s, pose3d, seq, agent, tolerance: float) -> None:
+    schema = get_schema()
     v, valid = pose3d
     if not valid.any():
         return
-    lengths = bone_lengths(v[valid])
+    lengths = bone_lengths(v[valid].reshape(-1, schema.num_joints, 3))
     keys = np.char.add(seq[valid], "#" + agent[valid].astype(str))
     _, inverse = np.unique(keys, return_inverse=True)
     bad, total = 0, 0
