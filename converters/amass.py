@@ -50,6 +50,7 @@ from unihumotion.joints import to_unified
 from unihumotion.safe_pickle import load_npz_member
 from unihumotion.schema import exact_fps
 from unihumotion.sequence import AgentTrack, Sequence
+from unihumotion.synthetic_body import smpl_like_skeleton
 
 SPLITS: dict[str, str] = {
     **{s: "train" for s in ("CMU", "MPI_Limits", "PosePrior", "TotalCapture", "Eyes_Japan_Dataset", "KIT", "EKUT",
@@ -254,32 +255,8 @@ class AmassConverter(Converter):
 
     @staticmethod
     def synthetic_skeleton() -> tuple[np.ndarray, np.ndarray]:
-        """Our own 52-joint SMPL-H-like rest skeleton (metres, y-up, facing +z, left = +x, pelvis at 0)."""
-        body = np.array([
-            [0.0, 0.0, 0.0], [0.085, -0.085, -0.005], [-0.085, -0.085, -0.005], [0.0, 0.105, -0.025],
-            [0.105, -0.47, -0.005], [-0.105, -0.47, -0.005], [0.0, 0.24, -0.02], [0.095, -0.87, -0.045],
-            [-0.095, -0.87, -0.045], [0.0, 0.295, 0.0], [0.12, -0.93, 0.075], [-0.12, -0.93, 0.075],
-            [0.0, 0.51, -0.035], [0.08, 0.42, -0.035], [-0.08, 0.42, -0.035], [0.0, 0.585, 0.015],
-            [0.175, 0.455, -0.045], [-0.175, 0.455, -0.045], [0.435, 0.44, -0.07], [-0.435, 0.44, -0.07],
-            [0.69, 0.45, -0.07], [-0.69, 0.45, -0.07],
-        ])
-        rest = np.zeros((NUM_JOINTS, 3))
-        rest[:22] = body
-        parents = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19]
-        # fingers (index, middle, pinky, ring, thumb) x 3 segments, left then right
-        lateral = {0: 0.02, 1: 0.0, 2: -0.035, 3: -0.018, 4: 0.035}
-        j = 22
-        for side, wrist in ((1.0, 20), (-1.0, 21)):
-            for finger in range(5):
-                for seg in range(3):
-                    base = rest[wrist]
-                    if finger == 4:
-                        rest[j] = base + [side * (0.025 + 0.028 * seg), -0.012, 0.03 + 0.01 * seg]
-                    else:
-                        rest[j] = base + [side * (0.085 + 0.03 * seg), 0.0, lateral[finger]]
-                    parents.append(wrist if seg == 0 else j - 1)
-                    j += 1
-        return rest, np.asarray(parents, dtype=np.int32)
+        """Our own SMPLH-like rest skeleton (see :func:`unihumotion.synthetic_body.smpl_like_skeleton`)."""
+        return smpl_like_skeleton("smplh")
 
     @classmethod
     def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1) -> None:

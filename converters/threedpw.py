@@ -40,6 +40,7 @@ from unihumotion.errors import FormatError
 from unihumotion.joints import to_unified
 from unihumotion.safe_pickle import safe_load
 from unihumotion.sequence import AgentTrack, Sequence
+from unihumotion.synthetic_body import smpl_like_skeleton
 
 FOLDERS = {"train": "train", "validation": "val", "test": "test"}
 FPS = 30
@@ -149,18 +150,9 @@ class ThreeDpwConverter(Converter):
     # -----------------------------------------------------------------------------------------------------------
 
     @staticmethod
-    def synthetic_skeleton() -> tuple[np.ndarray, list[int]]:
-        """Our own 24-joint SMPL-like rest skeleton (metres, y-up, facing +z, left = +x, pelvis at 0)."""
-        rest = np.array([
-            [0.0, 0.0, 0.0], [0.08, -0.09, -0.01], [-0.08, -0.09, -0.01], [0.0, 0.11, -0.03],
-            [0.1, -0.46, -0.01], [-0.1, -0.46, -0.01], [0.0, 0.245, -0.02], [0.09, -0.86, -0.05],
-            [-0.09, -0.86, -0.05], [0.0, 0.3, 0.0], [0.115, -0.92, 0.07], [-0.115, -0.92, 0.07],
-            [0.0, 0.5, -0.04], [0.075, 0.415, -0.035], [-0.075, 0.415, -0.035], [0.0, 0.58, 0.01],
-            [0.17, 0.45, -0.05], [-0.17, 0.45, -0.05], [0.43, 0.44, -0.07], [-0.43, 0.44, -0.07],
-            [0.68, 0.445, -0.07], [-0.68, 0.445, -0.07], [0.77, 0.44, -0.07], [-0.77, 0.44, -0.07],
-        ])
-        parents = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21]
-        return rest, parents
+    def synthetic_skeleton() -> tuple[np.ndarray, np.ndarray]:
+        """Our own SMPL-like rest skeleton (see :func:`unihumotion.synthetic_body.smpl_like_skeleton`)."""
+        return smpl_like_skeleton("smpl")
 
     @classmethod
     def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1) -> None:

@@ -171,3 +171,41 @@ def walking_skeleton(
     out[..., 1] = positions[:, 1:2] + sn * x + c * y
     out[..., 2] += ground
     return out
+
+
+# Our own SMPL-like rest skeleton for fixtures (metres, y up, facing +z, left = +x, pelvis at the origin), in the
+# schema's "smplh" order for the 22 body joints; not taken from any body model.
+_SMPL_BODY_REST = np.array([
+    [0.0, 0.0, 0.0], [0.085, -0.085, -0.005], [-0.085, -0.085, -0.005], [0.0, 0.105, -0.025],
+    [0.105, -0.47, -0.005], [-0.105, -0.47, -0.005], [0.0, 0.24, -0.02], [0.095, -0.87, -0.045],
+    [-0.095, -0.87, -0.045], [0.0, 0.295, 0.0], [0.12, -0.93, 0.075], [-0.12, -0.93, 0.075],
+    [0.0, 0.51, -0.035], [0.08, 0.42, -0.035], [-0.08, 0.42, -0.035], [0.0, 0.585, 0.015],
+    [0.175, 0.455, -0.045], [-0.175, 0.455, -0.045], [0.435, 0.44, -0.07], [-0.435, 0.44, -0.07],
+    [0.69, 0.45, -0.07], [-0.69, 0.45, -0.07],
+])
+
+
+def smpl_like_skeleton(convention: str) -> tuple[np.ndarray, np.ndarray]:
+    """A synthetic rest skeleton ``(J, 3)`` and parents ``(J,)`` for the ``smpl`` (24) or ``smplh`` (52) order.
+
+    SMPL adds one hand joint 9 cm beyond each wrist; SMPL-H adds five three-segment fingers per hand.
+    """
+    conv = get_schema().conventions[convention]
+    parents = np.asarray(conv.parents, dtype=np.int32)
+    rest = np.zeros((len(conv.joints), 3))
+    rest[:22] = _SMPL_BODY_REST
+    wrists = ((1.0, conv.joints.index("left_wrist")), (-1.0, conv.joints.index("right_wrist")))
+    if convention == "smpl":
+        for side, wrist in wrists:
+            rest[parents.tolist().index(wrist)] = rest[wrist] + [side * 0.09, 0.0, 0.0]
+        return rest, parents
+    lateral = {"index": 0.02, "middle": 0.0, "pinky": -0.035, "ring": -0.018}
+    for j in range(22, len(conv.joints)):
+        side = 1.0 if conv.joints[j].startswith("left") else -1.0
+        finger, seg = conv.joints[j].split("_")[1][:-1], int(conv.joints[j][-1]) - 1
+        wrist = dict((s, w) for s, w in wrists)[side]
+        if finger == "thumb":
+            rest[j] = rest[wrist] + [side * (0.025 + 0.028 * seg), -0.012, 0.03 + 0.01 * seg]
+        else:
+            rest[j] = rest[wrist] + [side * (0.085 + 0.03 * seg), 0.0, lateral[finger]]
+    return rest, parents
