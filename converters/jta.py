@@ -257,9 +257,10 @@ def _synth_sequence(rng: np.random.Generator, frames: int, people: int | None = 
         near = [_J["right_elbow"], _J["right_wrist"]]
         self_occ[np.ix_(side, far)] = 1
         self_occ[np.ix_(~side, near)] = 1
-        for t in range(frames):
+        in_front = (cam[..., 2] > 1.0).all(axis=1)  # like JTA, no annotation of a person behind the camera
+        for t in np.flatnonzero(in_front):
             for k in range(NUM_JOINTS):
-                rows.append([t + 1, pid, k, round(float(pix[t, k, 0]), 3), round(float(pix[t, k, 1]), 3),
+                rows.append([int(t) + 1, pid, k, round(float(pix[t, k, 0]), 3), round(float(pix[t, k, 1]), 3),
                              round(float(cam[t, k, 0]), 5), round(float(cam[t, k, 1]), 5),
                              round(float(cam[t, k, 2]), 5), int(occluded[t, k]), int(self_occ[t, k])])
     return rows
