@@ -257,3 +257,44 @@ def test_real_eth_ucy_samples(sample_data, tmp_path):
     reformat_output(tmp_path / "out25", tmp_path / "h5", "hdf5")
     assert unihumotion.open(tmp_path / "h5").tracks().equals(unihumotion.open(tmp_path / "out25").tracks())
     assert validate(tmp_path / "h5").ok
+
+
+def test_killed_conversion_leaves_out_as_it_was(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    convert_dataset("trajnetpp", synth(tmp_path, "trajnetpp"), out)
+    before = tree_bytes(out)
+    big = tmp_path / "big"
+    get_converter("eth_ucy").synthesize(big, seed=1, size=40, frames=1500, agents=120)
+    proc = subprocess.Popen([sys.executable, "-m", "unihumotion.cli", "convert", "eth_ucy", str(big), str(out),
+                             "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(tmp_path.glob(".out.staging-*/tracks/eth_ucy")):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert tree_bytes(out) == before
+    # the next conversion cleans up what the killed one left behind
+    convert_dataset("eth_ucy", synth(tmp_path, "eth_ucy"), out)
+    assert not list(tmp_path.glob(".out.staging-*"))
+    assert unihumotion.open(out).datasets == ["eth_ucy", "trajnetpp"]
+
+
+def test_third_party_converter_through_entry_points(tmp_path, monkeypatch):
+    from importlib.metadata import EntryPoint
+
+    import converters.registry as registry
+
+    ep = EntryPoint("mycrowd", "converters.trajnetpp:TrajnetppConverter", registry.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(registry, "entry_points", lambda group: [ep] if group == registry.ENTRY_POINT_GROUP else [])
+    assert "mycrowd" in registry.available()
+    assert registry.get_converter("mycrowd").__name__ == "TrajnetppConverter"
+    bad = EntryPoint("broken", "converters.nosuchmodule:X", registry.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(registry, "entry_points", lambda group: [bad])
+    with pytest.raises(UnihumotionError, match="cannot be loaded"):
+        registry.get_converter("broken")

@@ -85,6 +85,7 @@ def staged_output(out: Path) -> Iterator[Path]:
     """Yield a staging directory that starts as a hard-linked copy of ``out``; swap it in on success."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_staging(out)
     stage = out.parent / f".{out.name}.staging-{os.getpid()}"
     if stage.exists():
         shutil.rmtree(stage)
@@ -111,6 +112,19 @@ def staged_output(out: Path) -> Iterator[Path]:
         os.replace(out, old)
     os.replace(stage, out)
     shutil.rmtree(old, ignore_errors=True)
+
+
+def _remove_stale_staging(out: Path) -> None:
+    """Delete staging folders left by conversions that were killed (their process is gone)."""
+    for kind in ("staging", "old"):
+        for stale in out.parent.glob(f".{out.name}.{kind}-*"):
+            try:
+                pid = int(stale.name.rsplit("-", 1)[1])
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                shutil.rmtree(stale, ignore_errors=True)
+            except (ValueError, PermissionError):
+                continue
 
 
 # ---------------------------------------------------------------- workers
