@@ -114,11 +114,23 @@ def bench_trajnetpp_floor(repeats: int) -> dict:
     r = paired(cli("convert", "trajnetpp", str(raw), str(out), "--quiet"),
                [PY, str(REPO / "bench" / "floors.py"), "parse-write", "trajnetpp", str(raw), str(floor_out)], repeats,
                before=clean)
-    w = paired(cli("convert", "trajnetpp", str(raw), str(out), "--quiet", "--workers", "2"),
-               cli("convert", "trajnetpp", str(raw), str(out), "--quiet"), repeats, before=clean)
     clean()
     subprocess.run(cli("convert", "trajnetpp", str(raw), str(out), "--quiet"), check=True, cwd=REPO)
-    return {"vs_parse_write": r, "workers2_vs_1": w, "rows": rows_of(out, "trajnetpp")}
+    return {"vs_parse_write": r, "rows": rows_of(out, "trajnetpp")}
+
+
+def bench_workers(names: list[str], repeats: int) -> dict:
+    """--workers 2 against --workers 1 on the large synthetic sets."""
+    res = {}
+    for name in names:
+        raw = synth(name, WORK / f"raw-{name}-large", **CASES[name][1])
+        out = WORK / f"out-{name}-workers"
+        opts = options_for(name, raw)
+        res[name] = paired(cli("convert", name, str(raw), str(out), "--quiet", "--workers", "2", *opts),
+                           cli("convert", name, str(raw), str(out), "--quiet", *opts), repeats,
+                           before=lambda out=out: shutil.rmtree(out, ignore_errors=True))
+        shutil.rmtree(out, ignore_errors=True)
+    return res
 
 
 def bench_windows(repeats: int) -> dict:
@@ -161,6 +173,9 @@ def main() -> None:
     if not args.quick and "trajnetpp" in args.only:
         print("trajnetpp floor and workers ...", file=sys.stderr)
         results["trajnetpp_floor"] = bench_trajnetpp_floor(args.repeats)
+    if not args.quick:
+        print("workers ...", file=sys.stderr)
+        results["workers"] = bench_workers([n for n in ("trajnetpp", "jta") if n in args.only], args.repeats)
     results["windows"] = bench_windows(args.repeats)
     (WORK / "convert.json").write_text(json.dumps(results, indent=2))
     print(report(results))
@@ -175,11 +190,12 @@ def report(r: dict) -> str:
                          f"{x['rows_per_s']:,.0f} | {x['a_peak_mib']:.0f} | {x['b_wall_s']:.2f} | {x['ratio']:.2f} |")
     if "trajnetpp_floor" in r:
         f = r["trajnetpp_floor"]
-        v, w = f["vs_parse_write"], f["workers2_vs_1"]
+        v = f["vs_parse_write"]
         lines += ["", f"Trajnet++ {f['rows']:,} rows: convert {v['a_wall_s']:.2f} s vs json.loads + pyarrow write "
-                  f"{v['b_wall_s']:.2f} s: ratio {v['ratio']:.2f}; peak {v['a_peak_mib']:.0f} MiB vs {v['b_peak_mib']:.0f} MiB.",
-                  f"--workers 2 vs 1: {w['a_wall_s']:.2f} s vs {w['b_wall_s']:.2f} s (ratio {w['ratio']:.2f}, "
-                  f"speed-up {1 / w['ratio']:.2f}x)."]
+                  f"{v['b_wall_s']:.2f} s: ratio {v['ratio']:.2f}; peak {v['a_peak_mib']:.0f} MiB vs {v['b_peak_mib']:.0f} MiB."]
+    for name, w in r.get("workers", {}).items():
+        lines.append(f"{name} --workers 2 vs 1: {w['a_wall_s']:.2f} s vs {w['b_wall_s']:.2f} s "
+                     f"(ratio {w['ratio']:.2f}, speed-up {1 / w['ratio']:.2f}x).")
     lines += ["", "| windows | count | windows/s (one core) |", "|---|---|---|"]
     lines += [f"| {k} | {v['windows']:,} | {v['windows_per_s']:,.0f} |" for k, v in r["windows"].items()]
     return "\n".join(lines)
