@@ -47,7 +47,12 @@ class WindowBatch:
 
 
 class WindowSet:
-    """The windows of one (dataset, split, frame setting)."""
+    """The windows of one (dataset, split, frame setting).
+
+    On first use for a set of modalities, every sequence of the split becomes dense (agents x frames) and all of
+    them are laid end to end in one flat array per modality; the agents present in each window are found once.
+    A batch is then a handful of vectorised gathers, whatever sequences its windows come from.
+    """
 
     def __init__(self, ds: UnifiedDataset, dataset: str, split: str, setting: FrameSetting, index: pa.Table):
         self._ds, self.dataset, self.split, self.setting = ds, dataset, split, setting
@@ -57,55 +62,86 @@ class WindowSet:
         self._seq = index.column("sequence").to_numpy(zero_copy_only=False)
         self._ego = index.column("ego").to_numpy()
         self._start = index.column("start_frame").to_numpy()
-        self._cache: dict[tuple[str, ...], tuple[dict[str, DenseSequence], dict[str, dict[int, int]]]] = {}
+        self._packed: tuple[tuple[str, ...], _Packed] | None = None
 
     def __len__(self) -> int:
         return self.index.num_rows
 
-    def _dense(self, modalities: tuple[str, ...]):
-        if modalities not in self._cache:
+    def _pack(self, modalities: tuple[str, ...]) -> _Packed:
+        if self._packed is None or self._packed[0] != modalities:
             table = self._ds.tracks(self.dataset, self.split,
                                     columns=["dataset", "split", "sequence", "agent", "agent_type", "frame", "time",
                                              *modalities])
-            dense = {d.sequence: d for d in table_to_dense(table, list(modalities))}
-            rows = {name: {int(a): i for i, a in enumerate(d.agents)} for name, d in dense.items()}
-            self._cache = {modalities: (dense, rows)}  # keep one modality set: bounded memory
-        return self._cache[modalities]
+            self._packed = (modalities, _Packed(table_to_dense(table, list(modalities)), modalities,
+                                                self._seq, self._ego, self._start, self.length, self.step))
+        return self._packed[1]
 
     def batch(self, indices, modalities: tuple[str, ...] | list[str] = MODEL_MODALITIES) -> WindowBatch:
         """Dense arrays for the windows at ``indices`` (positions in :attr:`index`)."""
         schema = get_schema()
         modalities = tuple(m for m in modalities if m in schema.modalities)
-        dense, rows = self._dense(modalities)
+        p = self._pack(modalities)
         idx = np.asarray(indices, dtype=np.int64)
-        t, step = self.length, self.step
-        picks: list[tuple[DenseSequence, np.ndarray, slice]] = []
-        for i in idx:
-            d = dense[self._seq[i]]
-            s = int(self._start[i]) - int(d.frames[0])
-            sl = slice(s, s + (t - 1) * step + 1, step)
-            ego_row = rows[d.sequence][int(self._ego[i])]
-            here = d.row[:, sl].any(axis=1)
-            here[ego_row] = False
-            picks.append((d, np.concatenate([[ego_row], np.flatnonzero(here)]), sl))
-        w = len(idx)
-        a = max((len(p[1]) for p in picks), default=1)
-        agent_ids = np.full((w, a), -1, dtype=np.int64)
-        agent_types = np.full((w, a), "", dtype=object)
-        agent_mask = np.zeros((w, a), dtype=bool)
-        data = {m: np.full((w, a, t, *schema.modalities[m].shape), np.nan, dtype=np.float32) for m in modalities}
-        present = {m: np.zeros((w, a, t), dtype=bool) for m in modalities}
-        for k, (d, order, sl) in enumerate(picks):
-            n = len(order)
-            agent_ids[k, :n] = d.agents[order]
-            agent_types[k, :n] = d.agent_types[order]
-            agent_mask[k, :n] = True
-            for m in modalities:
-                data[m][k, :n] = d.data[m][order, sl].reshape((n, t, *schema.modalities[m].shape))
-                present[m][k, :n] = d.present[m][order, sl]
+        rows = p.window_agents[idx]  # (W, A_all) global agent rows, ego first, -1 = padding
+        a = max(int((rows >= 0).sum(axis=1).max()) if len(idx) else 1, 1)
+        rows = rows[:, :a]
+        mask = rows >= 0
+        safe = np.where(mask, rows, 0)
+        offsets = p.window_offset[idx][:, None, None] + np.arange(self.length)[None, None, :] * self.step
+        cells = p.cell_base[safe][:, :, None] + offsets  # (W, A, T) positions in the flat arrays
+        data, present = {}, {}
+        for m in modalities:
+            d = np.take(p.data[m], cells, axis=0)  # (W, A, T, size); absent rows are already NaN
+            d[~mask] = np.nan
+            data[m] = d.reshape(*cells.shape, *schema.modalities[m].shape)
+            present[m] = np.take(p.present[m], cells) & mask[:, :, None]
+        agent_ids = np.where(mask, p.agent_ids[safe], -1)
+        agent_types = p.agent_types[safe]
+        agent_types[~mask] = ""
         return WindowBatch(self.dataset, self.split, self.setting.name, float(self.setting.fps),
                            self.setting.obs_frames, self.setting.pred_frames, self._seq[idx], self._ego[idx],
-                           self._start[idx], agent_ids, agent_types, agent_mask, data, present)
+                           self._start[idx], agent_ids, agent_types, mask, data, present)
+
+
+class _Packed:
+    """Every dense sequence of a split laid end to end, and the agents present in every window."""
+
+    def __init__(self, dense: list[DenseSequence], modalities: tuple[str, ...], seq: np.ndarray, ego: np.ndarray,
+                 start: np.ndarray, length: int, step: int):
+        schema = get_schema()
+        n_agents = [len(d.agents) for d in dense]
+        n_cells = [len(d.agents) * len(d.frames) for d in dense]
+        cell_start = np.concatenate([[0], np.cumsum(n_cells)[:-1]]).astype(np.int64) if dense else np.zeros(0, np.int64)
+        agent_start = np.concatenate([[0], np.cumsum(n_agents)[:-1]]).astype(np.int64) if dense else np.zeros(0, np.int64)
+        self.agent_ids = np.concatenate([d.agents for d in dense]) if dense else np.zeros(0, np.int64)
+        self.agent_types = (np.concatenate([d.agent_types for d in dense]) if dense else np.zeros(0, str)).astype(object)
+        # flat cell of (global agent g, frame 0 of its sequence)
+        self.cell_base = np.concatenate([cs + np.arange(len(d.agents)) * len(d.frames)
+                                         for cs, d in zip(cell_start, dense)]) if dense else np.zeros(0, np.int64)
+        self.data = {m: np.concatenate([d.data[m].reshape(-1, schema.modalities[m].size) for d in dense])
+                     for m in modalities} if dense else {}
+        self.present = {m: np.concatenate([d.present[m].reshape(-1) for d in dense]) for m in modalities} \
+            if dense else {}
+        by_name = {d.sequence: k for k, d in enumerate(dense)}
+        self.window_offset = np.zeros(len(seq), dtype=np.int64)
+        lists: list[np.ndarray] = [np.zeros(0, np.int64)] * len(seq)
+        order = np.argsort(seq, kind="stable")
+        bounds = np.flatnonzero(seq[order][1:] != seq[order][:-1]) + 1
+        t = np.arange(length) * step
+        for group in np.split(order, bounds) if len(order) else []:
+            k = by_name[seq[group[0]]]
+            d = dense[k]
+            rel = start[group] - d.frames[0]
+            self.window_offset[group] = rel
+            here = d.row[:, rel[:, None] + t[None, :]].any(axis=2)  # (A_s, W_s): agent has a row in the window
+            ego_row = np.searchsorted(d.agents, ego[group])
+            here[ego_row, np.arange(len(group))] = False
+            for w, g in enumerate(group):
+                lists[g] = np.concatenate([[ego_row[w]], np.flatnonzero(here[:, w])]) + agent_start[k]
+        width = max((len(x) for x in lists), default=1)
+        self.window_agents = np.full((len(seq), width), -1, dtype=np.int64)
+        for g, x in enumerate(lists):
+            self.window_agents[g, :len(x)] = x
 
 
 class UnifiedDataset:
