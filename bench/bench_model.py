@@ -25,7 +25,7 @@ CASES = {
 }
 
 
-def run_case(mods: str, drop: bool, train: bool, threads: int, steps: int, quick: bool) -> dict:
+def run_case(mods: str, drop: bool, train: bool, threads: int, steps: int, quick: bool, batch_all: int) -> dict:
     import torch
 
     from mtm.config import Config
@@ -45,7 +45,7 @@ def run_case(mods: str, drop: bool, train: bool, threads: int, steps: int, quick
     cfg.model.modalities = list(modalities)
     if mods == "traj":
         cfg.model.predict_pose = False
-    batch = 32 if train else 1
+    batch = (batch_all if mods == "all" else 32) if train else 1
     ws = FakeWindowSet(n=batch, agents=8, obs=10, pred=20, fps=5.0, modalities=modalities)
     b = prepare(ws.batch(range(batch)), cfg)
     model = MultiTransmotion(cfg.model, cfg.mask)
@@ -81,14 +81,18 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="1 + 1 layers, for a smoke test")
+    ap.add_argument("--batch-all", type=int, default=32, help="batch of the all-modality cases (per-sample cost is "
+                    "linear in the batch; a smaller one keeps the run short)")
     ap.add_argument("--case", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.case is not None:
-        print(json.dumps(run_case(**CASES[a.case], threads=a.threads, steps=a.steps, quick=a.quick)))
+        print(json.dumps(run_case(**CASES[a.case], threads=a.threads, steps=a.steps, quick=a.quick,
+                                  batch_all=a.batch_all)))
         return
     res = {}
     for name in CASES:
-        cmd = [sys.executable, __file__, "--case", name, "--threads", str(a.threads), "--steps", str(a.steps)]
+        cmd = [sys.executable, __file__, "--case", name, "--threads", str(a.threads), "--steps", str(a.steps),
+               "--batch-all", str(a.batch_all)]
         cmd += ["--quick"] if a.quick else []
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:

@@ -92,16 +92,25 @@ def _load_rows(path: Path) -> np.ndarray:
         raise FormatError(f"expected a list of rows (N x 10), got {type(raw).__name__}", path)
     if not raw:
         raise FormatError("no rows", path)
-    for i, row in enumerate(raw):
-        if not isinstance(row, list) or len(row) != 10:
-            raise FormatError("expected a row of 10 numbers", path, f"row {i}")
-        for v in row:
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise FormatError(f"expected a number, got {v!r}", path, f"row {i}")
-    try:
-        rows = np.asarray(raw, dtype=np.float64)
-    except OverflowError:
-        rows = None
+    rows = None
+    if not _has_json_literals(path):  # fast path: a rectangular numeric matrix converts in one call
+        try:
+            rows = np.asarray(raw, dtype=np.float64)
+        except (ValueError, TypeError, OverflowError):
+            rows = None
+        if rows is not None and (rows.ndim != 2 or rows.shape[1] != 10):
+            rows = None
+    if rows is None:  # slow path: find the first bad row and name it
+        for i, row in enumerate(raw):
+            if not isinstance(row, list) or len(row) != 10:
+                raise FormatError("expected a row of 10 numbers", path, f"row {i}")
+            for v in row:
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    raise FormatError(f"expected a number, got {v!r}", path, f"row {i}")
+        try:
+            rows = np.asarray(raw, dtype=np.float64)
+        except OverflowError:
+            rows = None
     if rows is None or not np.all(np.isfinite(rows) & (np.abs(rows) < _BIG)):
         bad = next(i for i, row in enumerate(raw) if not all(_finite(v) for v in row))
         raise FormatError("non-finite or absurdly large value", path, f"row {bad}")
@@ -115,6 +124,12 @@ def _load_rows(path: Path) -> np.ndarray:
             path, f"row {int(np.argmax(wrong))}",
         )
     return rows
+
+
+def _has_json_literals(path: Path) -> bool:
+    """True when the file holds true/false/null (never valid in a JTA matrix; numpy would take true as 1)."""
+    text = path.read_bytes()
+    return b"true" in text or b"false" in text or b"null" in text
 
 
 def _finite(v: Any) -> bool:
