@@ -70,3 +70,23 @@ def test_reader_listing_and_errors(out):
         ds.splits("nba")
     with pytest.raises(UnihumotionError, match="no manifest"):
         unihumotion.open(out / "tracks")
+
+
+def test_neighbours_are_the_nearest_over_observed_frames_only(tmp_path):
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    rows = [(1, f, 0.0, 0.0) for f in range(21)]  # ego standing at the origin
+    rows += [(2, f, 5.0, 0.0) for f in range(21)]  # 5 m away throughout
+    rows += [(3, f, 9.0 if f < 9 else 0.1, 0.0) for f in range(21)]  # far while observed, close in the future
+    rows += [(4, f, 2.0, 0.0) for f in range(15, 21)]  # near, but only in the future
+    write_ndjson(raw / "scene.ndjson", rows)
+    convert_dataset("trajnetpp", raw, tmp_path / "out")
+    ws = unihumotion.open(tmp_path / "out").windows("trajnetpp", "train", "trajnetpp")
+    ego1 = int(np.flatnonzero(ws.index["ego"].to_numpy() == 1)[0])
+    full = ws.batch([ego1], modalities=("traj",))
+    assert full.agent_ids[0].tolist() == [1, 2, 3, 4]
+    one = ws.batch([ego1], modalities=("traj",), neighbours=1)
+    assert one.agent_ids[0].tolist() == [1, 2]  # agent 3 is nearer only in the future
+    two = ws.batch([ego1], modalities=("traj",), neighbours=2)
+    assert two.agent_ids[0].tolist() == [1, 2, 3]  # agent 4 was never observed: not a neighbour
+    np.testing.assert_array_equal(two.data["traj"][0, 2], full.data["traj"][0, 2])

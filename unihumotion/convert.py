@@ -129,40 +129,53 @@ def _remove_stale_staging(out: Path) -> None:
 
 # ---------------------------------------------------------------- workers
 
+@dataclasses.dataclass(frozen=True)
+class _Job:
+    """What every sequence of one conversion goes through (sent once to each worker)."""
+
+    target_fps: Fraction
+    max_gap: int
+    settings: tuple  # FrameSetting
+    stride: int
+
+
+def _process(conv: Converter, ref: SequenceRef, job: _Job) -> tuple[pa.Table, list[pa.Table], float]:
+    """Read one sequence, resample it, and index its windows for every frame setting."""
+    seq = conv.read(ref)
+    table = sequence_table(seq, job.target_fps, job.max_gap)
+    light = table.select(["dataset", "split", "sequence", "agent", "frame", "traj"])
+    windows = [window_table(light, fs, job.target_fps, job.stride) for fs in job.settings]
+    return table, windows, float(seq.source_fps)
+
+
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(dataset: str, raw: str, options: dict[str, Any], target_fps: Fraction, max_gap: int) -> None:
+def _init_worker(dataset: str, raw: str, options: dict[str, Any], job: _Job) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _WORKER.update(conv=get_converter(dataset)(raw, **options), fps=target_fps, max_gap=max_gap)
+    _WORKER.update(conv=get_converter(dataset)(raw, **options), job=job)
 
 
-def _convert_one(ref: SequenceRef) -> tuple[bytes | None, str | None, float]:
-    """Read and resample one sequence; returns (Arrow IPC bytes, error message, source fps)."""
+def _process_in_worker(ref: SequenceRef) -> tuple[tuple | None, str | None]:
     try:
-        seq = _WORKER["conv"].read(ref)
-        table = sequence_table(seq, _WORKER["fps"], _WORKER["max_gap"])
-    except UnihumotionError as err:
-        return None, str(err), 0.0
-    sink = pa.BufferOutputStream()
-    with pa.ipc.new_stream(sink, table.schema) as writer:
-        writer.write_table(table)
-    return sink.getvalue().to_pybytes(), None, float(seq.source_fps)
+        return _process(_WORKER["conv"], ref, _WORKER["job"]), None
+    except UnihumotionError as err:  # sent back as text: the main process raises it
+        return None, str(err)
 
 
-def _tables(conv: Converter, dataset: str, raw: Path, options: dict[str, Any], refs: list[SequenceRef],
-            target_fps: Fraction, max_gap: int, workers: int) -> Iterator[tuple[pa.Table, float]]:
+def _results(conv: Converter, dataset: str, raw: Path, options: dict[str, Any], refs: list[SequenceRef],
+             job: _Job, workers: int) -> Iterator[tuple[pa.Table, list[pa.Table], float]]:
+    """Processed sequences in the order of ``refs`` (so the output does not depend on ``workers``)."""
     if workers <= 1:
         for ref in refs:
-            seq = conv.read(ref)
-            yield sequence_table(seq, target_fps, max_gap), float(seq.source_fps)
+            yield _process(conv, ref, job)
         return
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    with ctx.Pool(workers, _init_worker, (dataset, str(raw), options, target_fps, max_gap)) as pool:
-        for payload, error, fps in pool.imap(_convert_one, refs, chunksize=1):
+    with ctx.Pool(workers, _init_worker, (dataset, str(raw), options, job)) as pool:
+        for result, error in pool.imap(_process_in_worker, refs, chunksize=1):
             if error is not None:
                 raise UnihumotionError(error)
-            yield pa.ipc.open_stream(payload).read_all(), fps
+            yield result
 
 
 # ---------------------------------------------------------------- the pipeline
@@ -236,7 +249,8 @@ def convert_dataset(
         source_rates: set[float] = set()
         bar = _progress(progress, len(refs), f"converting {dataset}")
         try:
-            for table, src_fps in _tables(conv, dataset, raw, options, refs, target_fps, max_gap, workers):
+            job = _Job(target_fps, max_gap, tuple(frame_settings), stride)
+            for table, seq_windows, src_fps in _results(conv, dataset, raw, options, refs, job, workers):
                 source_rates.add(src_fps)
                 bar.update(1)
                 if table.num_rows == 0:
@@ -248,9 +262,8 @@ def convert_dataset(
                 counts["sequences"][sp] = counts["sequences"].get(sp, 0) + 1
                 counts["agents"][sp] = counts["agents"].get(sp, 0) + len(set(table.column("agent").to_pylist()))
                 counts["frames"][sp] = counts["frames"].get(sp, 0) + table.num_rows
-                light = table.select(["dataset", "split", "sequence", "agent", "frame", "traj"])
-                for fs in frame_settings:
-                    windows.setdefault((sp, fs.name), []).append(window_table(light, fs, target_fps, stride))
+                for fs, w in zip(frame_settings, seq_windows):
+                    windows.setdefault((sp, fs.name), []).append(w)
         finally:
             bar.finish()
             for w in writers.values():

@@ -6,6 +6,7 @@ agent present in the window), sliced from per-sequence dense arrays that are bui
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -76,18 +77,26 @@ class WindowSet:
                                                 self._seq, self._ego, self._start, self.length, self.step))
         return self._packed[1]
 
-    def batch(self, indices, modalities: tuple[str, ...] | list[str] = MODEL_MODALITIES) -> WindowBatch:
-        """Dense arrays for the windows at ``indices`` (positions in :attr:`index`)."""
+    def batch(self, indices, modalities: tuple[str, ...] | list[str] = MODEL_MODALITIES,
+              neighbours: int | None = None) -> WindowBatch:
+        """Dense arrays for the windows at ``indices`` (positions in :attr:`index`).
+
+        ``neighbours`` keeps the ego and at most that many other agents, the nearest to the ego over the
+        observed frames only (minimum ground-plane distance where both have a trajectory); the future is never
+        looked at. ``None`` keeps every agent present in the window.
+        """
         schema = get_schema()
         modalities = tuple(m for m in modalities if m in schema.modalities)
-        p = self._pack(modalities)
+        p = self._pack(tuple(dict.fromkeys(("traj", *modalities))))
         idx = np.asarray(indices, dtype=np.int64)
         rows = p.window_agents[idx]  # (W, A_all) global agent rows, ego first, -1 = padding
+        offsets = p.window_offset[idx][:, None, None] + np.arange(self.length)[None, None, :] * self.step
+        if neighbours is not None:
+            rows = self._nearest(p, rows, offsets, neighbours)
         a = max(int((rows >= 0).sum(axis=1).max()) if len(idx) else 1, 1)
         rows = rows[:, :a]
         mask = rows >= 0
         safe = np.where(mask, rows, 0)
-        offsets = p.window_offset[idx][:, None, None] + np.arange(self.length)[None, None, :] * self.step
         cells = p.cell_base[safe][:, :, None] + offsets  # (W, A, T) positions in the flat arrays
         data, present = {}, {}
         for m in modalities:
@@ -101,6 +110,24 @@ class WindowSet:
         return WindowBatch(self.dataset, self.split, self.setting.name, float(self.setting.fps),
                            self.setting.obs_frames, self.setting.pred_frames, self._seq[idx], self._ego[idx],
                            self._start[idx], agent_ids, agent_types, mask, data, present)
+
+    def _nearest(self, p: _Packed, rows: np.ndarray, offsets: np.ndarray, n: int) -> np.ndarray:
+        """Reorder ``rows`` to the ego then its ``n`` nearest neighbours over the observed frames."""
+        if rows.shape[1] <= n + 1:
+            return rows
+        obs = offsets[:, :, : self.setting.obs_frames]
+        cells = p.cell_base[np.where(rows >= 0, rows, 0)][:, :, None] + obs
+        xy = np.take(p.data["traj"], cells, axis=0)  # (W, A, obs, 2)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            dist = np.nanmin(np.linalg.norm(xy[:, 1:] - xy[:, :1], axis=-1), axis=2)  # (W, A-1)
+        dist[~np.isfinite(dist) | (rows[:, 1:] < 0)] = np.inf
+        order = np.argsort(dist, axis=1, kind="stable")[:, :n]
+        chosen = np.take_along_axis(rows[:, 1:], order, axis=1)
+        chosen[np.take_along_axis(dist, order, axis=1) == np.inf] = -1  # no observed trajectory: not a neighbour
+        # keep the padding at the end of each row
+        chosen = np.take_along_axis(chosen, np.argsort(chosen < 0, axis=1, kind="stable"), axis=1)
+        return np.concatenate([rows[:, :1], chosen], axis=1)
 
 
 class _Packed:
