@@ -8,6 +8,24 @@ from torch import Tensor, nn
 from .data import Batch
 
 
+def constant_velocity(b: Batch) -> Tensor:
+    """The ego's last observed step rolled forward over the future frames: (B, Tp, 2) in the batch's frame.
+
+    Uses the last two valid observed positions (a gap between them is divided out); no velocity without two.
+    """
+    x, ok = b.x["traj"][:, 0], b.valid["traj"][:, 0]  # (B, To, 2), (B, To)
+    B, To = ok.shape
+    t = torch.arange(To, device=ok.device)
+    last = torch.where(ok, t, -1).max(1).values  # (B,)
+    prev = torch.where(ok & (t[None] < last[:, None]), t, -1).max(1).values
+    rows = torch.arange(B, device=ok.device)
+    p_last, p_prev = x[rows, last.clamp(min=0)], x[rows, prev.clamp(min=0)]
+    gap = (last - prev).clamp(min=1).to(x.dtype)[:, None]
+    v = torch.where((prev >= 0)[:, None], (p_last - p_prev) / gap, torch.zeros_like(p_last))  # per frame
+    steps = torch.arange(1, b.pred_frames + 1, device=x.device, dtype=x.dtype) + (To - 1 - last).to(x.dtype)[:, None]
+    return p_last[:, None] + steps[..., None] * v[:, None]
+
+
 class ConstantVelocity(nn.Module):
     """Trajectory: the last observed step, rolled forward (K = 1). Pose: zero velocity (the last observed pose).
 
@@ -20,19 +38,9 @@ class ConstantVelocity(nn.Module):
         self.predict_pose = predict_pose
 
     def forward(self, b: Batch, inputs: object = None) -> dict[str, Tensor]:
-        x, ok = b.x["traj"][:, 0], b.valid["traj"][:, 0]  # (B, To, 2), (B, To)
-        B, To = ok.shape
-        t = torch.arange(To, device=ok.device)
-        idx = torch.where(ok, t, -1)
-        last = idx.max(1).values  # (B,)
-        prev = torch.where(ok & (t[None] < last[:, None]), t, -1).max(1).values
-        gather = lambda i: x[torch.arange(B), i.clamp(min=0)]  # noqa: E731
-        p_last, p_prev = gather(last), gather(prev)
-        gap = (last - prev).clamp(min=1).to(x.dtype)[:, None]
-        v = torch.where((prev >= 0)[:, None], (p_last - p_prev) / gap, torch.zeros_like(p_last))  # per frame
-        steps = torch.arange(1, b.pred_frames + 1, device=x.device, dtype=x.dtype) + (To - 1 - last).to(x.dtype)[:, None]
-        traj = p_last[:, None] + steps[..., None] * v[:, None]  # (B, Tp, 2)
-        out = {"traj": traj[:, :, None, :], "scores": torch.zeros(B, 1, device=x.device)}
+        traj = constant_velocity(b)
+        B = traj.shape[0]
+        out = {"traj": traj[:, :, None, :], "scores": torch.zeros(B, 1, device=traj.device)}
         if self.predict_pose and b.pose_pred_frames > 0 and "pose3d" in b.x:
             px, pok = b.x["pose3d"][:, 0], b.valid["pose3d"][:, 0]  # (B, Tpo, J, 3)
             Tpo = pok.shape[1]

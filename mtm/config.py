@@ -6,12 +6,11 @@ defaults to the paper's values. Sizes that depend on the data (joints, max fps) 
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 from unihumotion.errors import UnihumotionError
 from unihumotion.schema import get_schema
@@ -42,6 +41,7 @@ class ModelConfig:
     pose_obs_seconds: float = 0.0  # pose tokens over the last N s of observation, 0 = all observed frames
     pose_pred_seconds: float = 1.0  # pose predicted over the first N s of the future, 0 = whole horizon
     pixel_scale: float = 0.01  # 2D boxes and 2D pose (pixels) are multiplied by this
+    cv_anchor: bool = False  # trajectory modes are offsets from the ego's constant-velocity extrapolation
 
     def resolved(self) -> ModelConfig:
         """Copy with schema-dependent zeros filled in."""

@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .baselines import constant_velocity
 from .config import Config, MaskConfig, ModelConfig
 from .data import Batch
 
@@ -265,6 +266,8 @@ class MultiTransmotion(nn.Module):
         traj_h = s.new_zeros(B, Tp, d)
         traj_h[e_scene[q_traj], step] = s[e_scene[q_traj], e_pos[q_traj]]
         traj = self.traj_head(traj_h).view(B, Tp, cfg.k_modes, 2)  # (B, Tp, K, 2)
+        if cfg.cv_anchor:  # the modes are offsets from the constant-velocity extrapolation of the ego
+            traj = traj + constant_velocity(b)[:, :, None, :]
         scores = self.score_head(traj_h.mean(1))  # (B, K)
         out = {"traj": traj, "scores": scores}
         if Tpp > 0:

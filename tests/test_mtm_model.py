@@ -158,3 +158,18 @@ def test_pretraining_masks_are_per_sample_and_off_in_eval() -> None:
     valid_e, _ = model.token_validity(b)
     for m in valid_e:
         assert torch.equal(valid_e[m], b.valid[m] & b.agent_mask.view(*b.agent_mask.shape, *[1] * (b.valid[m].dim() - 2)))
+
+
+def test_cv_anchor_starts_from_constant_velocity() -> None:
+    from mtm.baselines import ConstantVelocity
+
+    cfg = tiny_cfg()
+    cfg.model.cv_anchor = True
+    model = MultiTransmotion(cfg.model, cfg.mask).eval()
+    torch.nn.init.zeros_(model.traj_head.weight)
+    torch.nn.init.zeros_(model.traj_head.bias)
+    b = _batch(cfg)
+    out = model(b)
+    cv = ConstantVelocity()(b)["traj"][:, :, 0]
+    for k in range(cfg.model.k_modes):  # every mode is the extrapolation until the head learns an offset
+        torch.testing.assert_close(out["traj"][:, :, k], cv)
