@@ -13,7 +13,8 @@ for d in "$@"; do
 done
 "$BIN/unihumotion" stats "$DEMO/out"
 "$BIN/unihumotion" validate "$DEMO/out"
-if "$BIN/python" -c "import mtm.cli" 2>/dev/null; then
-  "$BIN/mtm" train --data "$DEMO/out" --config tiny --datasets trajnetpp,eth_ucy --max-minutes 1 --out "$DEMO/run"
-  "$BIN/mtm" eval --checkpoint "$DEMO/run/best.pt" --data "$DEMO/out" --split train --json
-fi
+# a tiny Multi-Transmotion on all of it for about a minute, then the test split against constant velocity
+"$BIN/mtm" train --data "$DEMO/out" --config tiny --max-minutes 1 --out "$DEMO/run" --no-progress
+"$BIN/mtm" eval --checkpoint "$DEMO/run/best.pt" --data "$DEMO/out" --split test --json "$DEMO/eval.json"
+"$BIN/mtm" eval --model cv --data "$DEMO/out" --split test
+echo "demo done: data in $DEMO/out, model in $DEMO/run, metrics in $DEMO/eval.json"
