@@ -19,6 +19,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from unihumotion.reader import nearest_neighbours
+
 from .config import Config
 
 OBS_MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
@@ -55,22 +57,6 @@ class Batch:
                      mv(self.agent_mask), {k: mv(v) for k, v in self.x.items()}, {k: mv(v) for k, v in self.valid.items()},
                      mv(self.y_traj), mv(self.y_traj_valid), mv(self.y_pose), mv(self.y_pose_valid), mv(self.origin),
                      mv(self.angle), mv(self.pose_ref), self.meta)
-
-
-def select_neighbours(traj: np.ndarray, ok: np.ndarray, agent_mask: np.ndarray, obs: int, n: int) -> np.ndarray:
-    """Agent slots to keep, (W, 1 + n') with -1 padding: the ego, then up to n others ranked by their minimum
-    distance to the ego over the observed frames (frames where both are seen); never looks at the future."""
-    W, A = agent_mask.shape
-    d = np.linalg.norm(traj[:, :, :obs] - traj[:, :1, :obs], axis=-1)  # (W, A, obs)
-    both = ok[:, :, :obs] & ok[:, :1, :obs]
-    dist = np.where(both, d, np.inf).min(axis=2, initial=np.inf)  # (W, A)
-    dist[:, 0] = -1.0
-    dist[~agent_mask] = np.inf
-    order = np.argsort(dist, axis=1, kind="stable")[:, : 1 + n]
-    keep = np.take_along_axis(dist, order, 1) < np.inf
-    keep[:, 0] = True
-    width = int(keep.sum(1).max())
-    return np.where(keep, order, -1)[:, :width]
 
 
 def _take(a: np.ndarray, sel: np.ndarray) -> np.ndarray:
@@ -122,7 +108,7 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
     W = agent_mask.shape[0]
     traj_raw = raw["traj"] if "traj" in raw else np.full(agent_mask.shape + (To + Tp, 2), np.nan, np.float32)
     traj_ok = ok.get("traj", np.zeros(agent_mask.shape + (To + Tp,), bool))
-    sel = select_neighbours(np.nan_to_num(traj_raw), traj_ok, agent_mask, To, t.neighbours)
+    sel = nearest_neighbours(traj_raw, traj_ok, agent_mask, To, t.neighbours)
     raw = {m: _take(v, sel) for m, v in raw.items()}
     ok = {m: _take(v, sel) for m, v in ok.items()}
     amask = sel >= 0
@@ -283,5 +269,5 @@ class BatchPlan:
 def load_batch(src: Source, idx: np.ndarray, cfg: Config, *, train: bool, rng: np.random.Generator | None = None,
                modalities: Sequence[str] | None = None) -> Batch:
     mods = tuple(modalities or cfg.model.modalities)
-    wb = src.windows.batch(np.asarray(idx), modalities=mods)
+    wb = src.windows.batch(np.asarray(idx), modalities=mods, neighbours=cfg.train.neighbours)
     return prepare(wb, cfg, train=train, rng=rng, modalities=mods)

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from mtm.config import Config
-from mtm.data import BatchPlan, prepare, select_neighbours
+from mtm.data import BatchPlan, prepare
 from mtm.synthetic import FakeWindowSet
+from unihumotion.reader import nearest_neighbours as select_neighbours
 
 
 def test_neighbours_use_observed_frames_only() -> None:

@@ -6,7 +6,6 @@ agent present in the window), sliced from per-sequence dense arrays that are bui
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,19 +114,30 @@ class WindowSet:
         """Reorder ``rows`` to the ego then its ``n`` nearest neighbours over the observed frames."""
         if rows.shape[1] <= n + 1:
             return rows
-        obs = offsets[:, :, : self.setting.obs_frames]
-        cells = p.cell_base[np.where(rows >= 0, rows, 0)][:, :, None] + obs
+        obs = self.setting.obs_frames
+        cells = p.cell_base[np.where(rows >= 0, rows, 0)][:, :, None] + offsets[:, :, :obs]
         xy = np.take(p.data["traj"], cells, axis=0)  # (W, A, obs, 2)
-        with np.errstate(invalid="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            dist = np.nanmin(np.linalg.norm(xy[:, 1:] - xy[:, :1], axis=-1), axis=2)  # (W, A-1)
-        dist[~np.isfinite(dist) | (rows[:, 1:] < 0)] = np.inf
-        order = np.argsort(dist, axis=1, kind="stable")[:, :n]
-        chosen = np.take_along_axis(rows[:, 1:], order, axis=1)
-        chosen[np.take_along_axis(dist, order, axis=1) == np.inf] = -1  # no observed trajectory: not a neighbour
-        # keep the padding at the end of each row
-        chosen = np.take_along_axis(chosen, np.argsort(chosen < 0, axis=1, kind="stable"), axis=1)
-        return np.concatenate([rows[:, :1], chosen], axis=1)
+        slots = nearest_neighbours(xy, np.take(p.present["traj"], cells), rows >= 0, obs, n)
+        return np.where(slots >= 0, np.take_along_axis(rows, np.maximum(slots, 0), axis=1), -1)
+
+
+def nearest_neighbours(traj: np.ndarray, present: np.ndarray, agent_mask: np.ndarray, obs: int, n: int) -> np.ndarray:
+    """Agent slots to keep, ``(W, 1 + n')`` with -1 padding: the ego (slot 0), then up to ``n`` others ranked by
+    their minimum ground-plane distance to the ego over the observed frames where both are seen. The future is
+    never looked at; an agent never seen while the ego is observed is not a neighbour.
+
+    ``traj`` (W, A, T, 2), ``present`` (W, A, T) and ``agent_mask`` (W, A) as in a :class:`WindowBatch`.
+    """
+    d = np.linalg.norm(np.nan_to_num(traj[:, :, :obs] - traj[:, :1, :obs]), axis=-1)  # (W, A, obs)
+    both = present[:, :, :obs] & present[:, :1, :obs]
+    dist = np.where(both, d, np.inf).min(axis=2, initial=np.inf)  # (W, A)
+    dist[:, 0] = -1.0
+    dist[~agent_mask] = np.inf
+    order = np.argsort(dist, axis=1, kind="stable")[:, : 1 + n]
+    keep = np.take_along_axis(dist, order, 1) < np.inf
+    keep[:, 0] = True
+    width = int(keep.sum(1).max()) if len(keep) else 1
+    return np.where(keep, order, -1)[:, :width]
 
 
 class _Packed:
