@@ -1,32 +1,16 @@
-"""In-memory windows with the reader's WindowBatch fields, for tests and benchmarks (no files, no reader)."""
+"""In-memory windows as reader WindowBatches, for tests and benchmarks (no files)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from unihumotion.reader import WindowBatch
+
 from .data import OBS_MODALITIES
-
-
-@dataclass
-class FakeWindowBatch:
-    dataset: str
-    split: str
-    setting: str
-    fps: float
-    obs_frames: int
-    pred_frames: int
-    sequence: np.ndarray
-    ego: np.ndarray
-    start_frame: np.ndarray
-    agent_ids: np.ndarray
-    agent_mask: np.ndarray
-    data: dict
-    present: dict
 
 
 class FakeWindowSet:
@@ -63,7 +47,9 @@ class FakeWindowSet:
         out["pose2d"] = pose3d[..., :2] * 50 + 600
         return {m: out[m] for m in self.modalities}
 
-    def batch(self, indices: Sequence[int], modalities: Sequence[str] = OBS_MODALITIES) -> FakeWindowBatch:
+    def batch(self, indices: Sequence[int], modalities: Sequence[str] = OBS_MODALITIES,
+              neighbours: int | None = None) -> WindowBatch:
+        """Like :meth:`unihumotion.reader.WindowSet.batch`; every agent is kept (``prepare`` caps neighbours)."""
         idx = np.asarray(indices, int)
         W, A, T = len(idx), self.agents, self.obs + self.pred
         mods = [m for m in modalities if m in self.modalities]
@@ -85,10 +71,10 @@ class FakeWindowSet:
                     present[m][w] &= ~gone
         for m in mods:
             data[m][~present[m]] = np.nan
-        return FakeWindowBatch(self.dataset, self.split, self.setting, float(self.fps), self.obs, self.pred,
-                               np.array([f"seq{i // 4}" for i in idx], object), idx.astype(np.int64),
-                               (idx * 3).astype(np.int64), np.tile(np.arange(A), (W, 1)).astype(np.int64),
-                               np.ones((W, A), bool), data, present)
+        return WindowBatch(self.dataset, self.split, self.setting, float(self.fps), self.obs, self.pred,
+                           np.array([f"seq{i // 4}" for i in idx], object), idx.astype(np.int64),
+                           (idx * 3).astype(np.int64), np.tile(np.arange(A), (W, 1)).astype(np.int64),
+                           np.full((W, A), "pedestrian", object), np.ones((W, A), bool), data, present)
 
 
 def make_synthetic_out(out: str | Path, dataset: str = "trajnetpp", size: int = 3, seed: int = 0,
