@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from converters.base import SYNTH_MARKER, Converter, SequenceRef
 from converters.registry import get_converter
@@ -260,7 +261,7 @@ def convert_dataset(
                     writers[sp] = TrackShardWriter(stage, dataset, sp, fmt, max_rows=max_rows_per_shard)
                 writers[sp].write(table)
                 counts["sequences"][sp] = counts["sequences"].get(sp, 0) + 1
-                counts["agents"][sp] = counts["agents"].get(sp, 0) + len(set(table.column("agent").to_pylist()))
+                counts["agents"][sp] = counts["agents"].get(sp, 0) + pc.count_distinct(table.column("agent")).as_py()
                 counts["frames"][sp] = counts["frames"].get(sp, 0) + table.num_rows
                 for fs, w in zip(frame_settings, seq_windows):
                     windows.setdefault((sp, fs.name), []).append(w)
