@@ -66,9 +66,10 @@ CASES = {
     "trajnetpp": ({"size": 10, "frames": 1500, "agents": 220}, {"size": 100, "frames": 1500, "agents": 220}),
     "jta": ({"size": 2, "frames": 900, "people": 30}, {"size": 8, "frames": 900, "people": 30}),
     "nba": ({"size": 25}, {"size": 100}),
-    "h36m": ({"size": 7}, {"size": 28}),
-    "amass": ({"size": 6}, {"size": 24}),
-    "3dpw": ({"size": 4}, {"size": 16}),
+    # pose datasets at realistic lengths: H36M ~40 s at 50 fps, AMASS ~20 s at 120 fps, 3DPW ~30 s at 30 fps
+    "h36m": ({"size": 7, "frames": 2000}, {"size": 28, "frames": 2000}),
+    "amass": ({"size": 6, "frames": 2400}, {"size": 24, "frames": 2400}),
+    "3dpw": ({"size": 4, "frames": 900}, {"size": 16, "frames": 900}),
     "jrdb_pose": ({"size": 2, "frames": 450}, {"size": 8, "frames": 450}),
     "eth_ucy": ({"size": 10, "frames": 1500, "agents": 220}, {"size": 100, "frames": 1500, "agents": 220}),
 }

@@ -259,7 +259,7 @@ class AmassConverter(Converter):
         return smpl_like_skeleton("smplh")
 
     @classmethod
-    def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1) -> None:
+    def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1, frames: int | None = None) -> None:
         """Write a mean skeleton ``RAW/smpl_skeleton.npz`` and walking motions at 120 fps in the AMASS layout."""
         raw = Path(raw)
         rng = np.random.default_rng(seed)
@@ -273,7 +273,7 @@ class AmassConverter(Converter):
             subject = f"{i // len(subsets) + 1:02d}"
             folder = raw / subset / subject
             folder.mkdir(parents=True, exist_ok=True)
-            n = int(rng.integers(400, 520))
+            n = int(rng.integers(400, 520)) if frames is None else frames
             poses, trans = _walking_poses(n, fps, rng, rest)
             gender = "female" if i % 2 else "male"
             np.savez(folder / f"{subject}_{i:02d}_poses.npz", poses=poses, trans=trans,

@@ -228,7 +228,7 @@ class H36mConverter(Converter):
     # -----------------------------------------------------------------------------------------------------------
 
     @classmethod
-    def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1) -> None:
+    def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1, frames: int | None = None) -> None:
         """Write walking sequences as motion-prediction expmap txt files ``RAW/S<n>/walking_<k>.txt``."""
         raw = Path(raw)
         rng = np.random.default_rng(seed)
@@ -237,7 +237,7 @@ class H36mConverter(Converter):
             subject = subjects[i % len(subjects)]
             folder = raw / subject
             folder.mkdir(parents=True, exist_ok=True)
-            n = int(rng.integers(220, 300))
+            n = int(rng.integers(220, 300)) if frames is None else frames
             channels = synthetic_expmap(n, rng)
             k = i // len(subjects) + 1
             lines = [",".join(f"{v:.7f}" for v in row) for row in channels]

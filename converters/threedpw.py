@@ -155,7 +155,7 @@ class ThreeDpwConverter(Converter):
         return smpl_like_skeleton("smpl")
 
     @classmethod
-    def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1) -> None:
+    def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1, frames: int | None = None) -> None:
         """Write ``sequenceFiles/{train,validation,test}/*.pkl`` (pickle protocol 2, plain containers + numpy)."""
         raw = Path(raw)
         rng = np.random.default_rng(seed)
@@ -165,7 +165,7 @@ class ThreeDpwConverter(Converter):
         for i in range(max(3, size)):
             folder = raw / "sequenceFiles" / folders[i % 3]
             folder.mkdir(parents=True, exist_ok=True)
-            n = int(rng.integers(150, 210))
+            n = int(rng.integers(150, 210)) if frames is None else frames
             n_actors = 1 + (i % 2)
             joints, poses, transl = [], [], []
             for _ in range(n_actors):
