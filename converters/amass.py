@@ -61,6 +61,7 @@ SPLITS: dict[str, str] = {
 """HRI-protocol split of each AMASS subset (old and new names); unknown subsets are train."""
 
 NUM_JOINTS = 52
+DEFAULT_SKELETON = "smpl_skeleton.npz"  # used when neither --skeleton nor --body-model is given
 
 
 def split_of(subset: str) -> str:
@@ -134,6 +135,7 @@ class AmassConverter(Converter):
     title = "AMASS"
     source_fps = "mocap_framerate of each file (120 typical; 60, 59.94, 100, 250 occur)"
     raw_layout = ("RAW/<subset>/<subject>/<motion>_poses.npz  (any depth below <subset>; shape.npz skipped)\n"
+                  "RAW/smpl_skeleton.npz  (optional: the mean skeleton used when no --skeleton is given)\n"
                   "RAW/<subset> in CMU, MPI_Limits, TotalCapture, Eyes_Japan_Dataset, KIT, EKUT, TCD_handMocap, "
                   "ACCAD, HumanEva, MPI_HDM05, SFU, MPI_mosh, BioMotionLab_NTroje|BMLrub, ...")
     source_unit = "m"
@@ -150,10 +152,13 @@ class AmassConverter(Converter):
         options = {k.replace("-", "_"): v for k, v in options.items()}
         super().__init__(raw, **options)
         skeleton, body_model = self.opts["skeleton"], self.opts["body_model"]
+        if not skeleton and not body_model and (self.raw / DEFAULT_SKELETON).is_file():
+            skeleton = self.opts["skeleton"] = self.raw / DEFAULT_SKELETON  # a skeleton shipped at the RAW root
         if not skeleton and not body_model:
             raise UnihumotionError(
                 "amass needs a skeleton for forward kinematics: pass --skeleton smpl_skeleton.npz (the mean "
-                "SMPL-H skeleton, p3d0 + parents) or --body-model SMPLH_MODEL.npz")
+                f"SMPL-H skeleton, p3d0 + parents), put it at RAW/{DEFAULT_SKELETON}, or pass --body-model "
+                "SMPLH_MODEL.npz")
         if skeleton and body_model:
             raise UnihumotionError("amass: give only one of --skeleton and --body-model")
         self._rest: np.ndarray | None = None
@@ -265,7 +270,7 @@ class AmassConverter(Converter):
         rng = np.random.default_rng(seed)
         rest, parents = cls.synthetic_skeleton()
         raw.mkdir(parents=True, exist_ok=True)
-        np.savez(raw / "smpl_skeleton.npz", p3d0=rest[None].astype(np.float32), parents=parents)
+        np.savez(raw / DEFAULT_SKELETON, p3d0=rest[None].astype(np.float32), parents=parents)
         subsets = ["CMU", "HumanEva", "BioMotionLab_NTroje", "ACCAD", "SFU", "BMLrub"]
         fps = 120.0
         for i in range(max(3, size)):

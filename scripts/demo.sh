@@ -4,12 +4,7 @@ set -euo pipefail
 BIN=$1; DEMO=$2; shift 2
 for d in "$@"; do
   "$BIN/unihumotion" synth "$d" "$DEMO/raw/$d" --size 2
-  extra=()
-  if [ "$d" = amass ]; then
-    skel=$(find "$DEMO/raw/$d" -name '*skeleton*.npz' | head -n 1)
-    [ -n "$skel" ] && extra=(--skeleton "$skel")
-  fi
-  "$BIN/unihumotion" convert "$d" "$DEMO/raw/$d" "$DEMO/out" --quiet "${extra[@]}"
+  "$BIN/unihumotion" convert "$d" "$DEMO/raw/$d" "$DEMO/out" --quiet
 done
 "$BIN/unihumotion" stats "$DEMO/out"
 "$BIN/unihumotion" validate "$DEMO/out"

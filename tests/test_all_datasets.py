@@ -16,17 +16,13 @@ from unihumotion.stats import compute_stats, render_stats, table1
 from unihumotion.validate import validate
 
 
-def _options(name: str, raw: Path) -> dict:
-    return {"skeleton": next(raw.rglob("*skeleton*.npz"))} if name == "amass" else {}
-
-
 def test_every_synthetic_dataset_converts_into_one_out(tmp_path):
     out = tmp_path / "out"
     for name in BUILTIN:
         raw = tmp_path / "raw" / name
         get_converter(name).synthesize(raw, seed=1, size=1)
         write_synth_marker(raw, name, 1, 1)
-        convert_dataset(name, raw, out, options=_options(name, raw))
+        convert_dataset(name, raw, out)
     ds = unihumotion.open(out)
     assert ds.datasets == sorted(BUILTIN)
     rep = validate(out)

@@ -88,9 +88,13 @@ def test_synthesis_is_deterministic(tmp_path):
         assert not np.allclose(rest, real, atol=1e-3)  # our own numbers, not a copy
 
 
-def test_skeleton_option_is_required(synth):
+def test_skeleton_option_is_required_unless_raw_ships_one(synth, tmp_path):
+    assert AmassConverter(synth).opts["skeleton"] == synth / "smpl_skeleton.npz"  # the fixture writes one
+    bare = tmp_path / "bare" / "CMU"
+    bare.mkdir(parents=True)
+    shutil.copy(next(synth.rglob("*_poses.npz")), bare / "m_poses.npz")
     with pytest.raises(UnihumotionError, match="--skeleton"):
-        AmassConverter(synth)
+        AmassConverter(bare.parent)
 
 
 def test_local_variant_is_root_relative(synth):
