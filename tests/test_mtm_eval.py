@@ -86,3 +86,21 @@ def test_cli_user_errors_are_one_line(synth_out: Path, tmp_path: Path) -> None:
     bad.write_text("[model]\nd_model = 30\nn_heads = 4\n")
     r = CliRunner().invoke(main, ["train", "--data", str(synth_out), "--config", str(bad), "--out", str(tmp_path / "r")])
     assert r.exit_code != 0 and "n_heads" in r.output and len(r.output.strip().splitlines()) == 1
+
+
+def test_robustness_flags_change_the_inputs() -> None:
+    from mtm.data import Source
+    from mtm.evaluate import evaluate_source
+
+    cfg = Config()
+    ws = FakeWindowSet(n=8, agents=2, obs=50, pred=25, fps=25.0, modalities=("traj", "pose3d"))
+    src = Source("fake", "test", "amass", ws)
+    clean = evaluate_source(ConstantVelocity(), src, cfg, batch_size=8)
+    noisy = evaluate_source(ConstantVelocity(), src, cfg, batch_size=8, pose_noise_std=50.0)
+    fewer = evaluate_source(ConstantVelocity(), src, cfg, batch_size=8, pose_keep_ratio=0.5)
+    # zero velocity repeats the last observed pose: 50 mm of noise on it must show in every horizon
+    for key in ("160", "1000"):
+        assert noisy["mpjpe_ms"][key] > clean["mpjpe_ms"][key] + 5
+    assert noisy["pose_noise_std_mm"] == 50.0 and fewer["pose_keep_ratio"] == 0.5
+    assert fewer["mpjpe_ms"]["1000"] != pytest.approx(clean["mpjpe_ms"]["1000"])  # half the joints scored
+    assert noisy["ade"] == pytest.approx(clean["ade"])  # trajectory inputs untouched
