@@ -17,7 +17,9 @@ from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.joints import mapped_joints
 from unihumotion.schema import get_schema
 
-SAMPLES = Path(os.environ.get("UNIHUMOTION_SAMPLE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+from .conftest import sample_data_root
+
+SAMPLES = sample_data_root()
 REAL_MOTION = SAMPLES / "amass" / "amass_sample.npz"
 REAL_SKELETON = SAMPLES / "amass" / "smpl_skeleton.npz"
 needs_real = pytest.mark.skipif(not (REAL_MOTION.exists() and REAL_SKELETON.exists()),

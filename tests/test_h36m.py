@@ -16,7 +16,9 @@ from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.joints import mapped_joints
 from unihumotion.schema import get_schema
 
-SAMPLES = Path(os.environ.get("UNIHUMOTION_SAMPLE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+from .conftest import sample_data_root
+
+SAMPLES = sample_data_root()
 REAL = SAMPLES / "h36m" / "expmap"
 needs_real = pytest.mark.skipif(not (REAL / "S1").is_dir(),
                                 reason=f"real H36M expmap files not found under {REAL} (set UNIHUMOTION_SAMPLE_DATA)")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,9 @@ from unihumotion.errors import FormatError
 from unihumotion.joints import from_unified
 from unihumotion.schema import get_schema
 
-SAMPLES = Path(os.environ.get("UNIHUMOTION_SAMPLE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+from .conftest import sample_data_root
+
+SAMPLES = sample_data_root()
 JRDB = SAMPLES / "jrdb_pose"
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from collections import Counter
 from pathlib import Path
 
@@ -13,7 +12,9 @@ import pytest
 from converters.nba import FT, NbaConverter
 from unihumotion.errors import FormatError
 
-SAMPLES = Path(os.environ.get("UNIHUMOTION_SAMPLE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+from .conftest import sample_data_root
+
+SAMPLES = sample_data_root()
 NBA = SAMPLES / "nba"
 
 

@@ -12,7 +12,9 @@ import pytest
 from unihumotion.errors import FormatError
 from unihumotion.safe_pickle import load_npz_member, safe_load, safe_loads
 
-SAMPLES = Path(os.environ.get("UNIHUMOTION_SAMPLE_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+from .conftest import sample_data_root
+
+SAMPLES = sample_data_root()
 CAMERAS = SAMPLES / "h36m" / "mmpose" / "cameras.pkl"
 
 
