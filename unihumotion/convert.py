@@ -26,16 +26,17 @@ from converters.registry import get_converter
 
 from .errors import UnihumotionError
 from .manifest import DatasetEntry, Manifest, ShardEntry
-from .schema import exact_fps, fps_label, get_schema
+from .schema import FrameSetting, exact_fps, fps_label, get_schema
 from .shards import (
     MANIFEST,
     TrackShardWriter,
     read_track_shard,
     sha256_file,
+    track_shard_path,
     window_path,
     write_parquet_atomic,
 )
-from .tables import sequence_table
+from .tables import dense_to_table, sequence_table, table_to_dense
 from .windows import window_table
 
 
@@ -322,8 +323,6 @@ def rebuild_windows(out: str | Path, setting_names: list[str], *, stride: int | 
                     datasets: list[str] | None = None, custom: dict[str, Any] | None = None,
                     progress: bool = False) -> dict[str, int]:
     """Build window files for new frame settings from the stored tracks, without converting again."""
-    from .schema import FrameSetting
-
     schema = get_schema()
     out = Path(out)
     manifest = Manifest.load(out)
@@ -388,8 +387,6 @@ def merge_outputs(inputs: list[str | Path], out: str | Path, progress: bool = Fa
                 key = (s.dataset, s.split)
                 n = part_no.get(key, 0)
                 part_no[key] = n + 1
-                from .shards import track_shard_path
-
                 rel = track_shard_path(s.dataset, s.split, n, s.format)
                 (stage / rel).parent.mkdir(parents=True, exist_ok=True)
                 try:
@@ -459,8 +456,6 @@ def write_synth_marker(raw: Path, dataset: str, seed: int, size: int) -> None:
 
 def reformat_output(out: str | Path, dest: str | Path, fmt: str) -> Manifest:
     """Copy a converted directory with its track shards rewritten in ``fmt`` (exact round trip)."""
-    from .tables import table_to_dense
-
     out, dest = Path(out), Path(dest)
     if dest.exists() and any(dest.iterdir()):
         raise UnihumotionError("reformat output must be a new or empty directory", dest)
@@ -475,8 +470,6 @@ def reformat_output(out: str | Path, dest: str | Path, fmt: str) -> Manifest:
                 for s in manifest.shards_of("tracks", name, sp):
                     table = read_track_shard(out / s.path)
                     for d in table_to_dense(table):  # one sequence at a time keeps parts on sequence bounds
-                        from .tables import dense_to_table
-
                         writer.write(dense_to_table([d]))
                 for rel, rows in writer.close():
                     new.shards.append(ShardEntry(rel, rows, sha256_file(stage / rel), fmt, "tracks", name, sp))

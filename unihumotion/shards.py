@@ -8,7 +8,6 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -168,15 +167,3 @@ def write_parquet_atomic(table: pa.Table, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     pq.write_table(table, tmp, compression="zstd")
     tmp.replace(path)
-
-
-def empty_like_schema(schema: pa.Schema) -> pa.Table:
-    return schema.empty_table()
-
-
-def concat_or_empty(tables: list[pa.Table], schema: pa.Schema) -> pa.Table:
-    return pa.concat_tables(tables) if tables else schema.empty_table()
-
-
-def as_numpy_strings(col: pa.ChunkedArray) -> np.ndarray:
-    return col.to_numpy(zero_copy_only=False).astype(str)
