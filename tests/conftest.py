@@ -16,6 +16,14 @@ def sample_data_root() -> Path:
     return Path(os.environ.get("UNIHUMOTION_SAMPLE_DATA", REPO.parent / "shared" / "data"))
 
 
+def real_sample(*parts: str) -> Path:
+    """A file of the real sample folder, or skip the test with the reason when it is absent."""
+    path = sample_data_root().joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"real sample {path} not present (set UNIHUMOTION_SAMPLE_DATA to the shared data folder)")
+    return path
+
+
 @pytest.fixture
 def sample_data() -> Path:
     root = sample_data_root()

@@ -14,17 +14,11 @@ from unihumotion.errors import FormatError
 from unihumotion.joints import from_unified
 from unihumotion.schema import get_schema
 
-from .conftest import sample_data_root
-
-SAMPLES = sample_data_root()
-JRDB = SAMPLES / "jrdb_pose"
+from .conftest import real_sample
 
 
 def _real(name: str) -> Path:
-    path = JRDB / name
-    if not path.exists():
-        pytest.skip(f"real JRDB sample {path} not present (set UNIHUMOTION_SAMPLE_DATA to the shared data folder)")
-    return path
+    return real_sample("jrdb_pose", name)
 
 
 @pytest.fixture(scope="module")

@@ -12,17 +12,11 @@ import pytest
 from converters.nba import FT, NbaConverter
 from unihumotion.errors import FormatError
 
-from .conftest import sample_data_root
-
-SAMPLES = sample_data_root()
-NBA = SAMPLES / "nba"
+from .conftest import real_sample
 
 
 def _real(name: str) -> Path:
-    path = NBA / name
-    if not path.exists():
-        pytest.skip(f"real NBA sample {path} not present (set UNIHUMOTION_SAMPLE_DATA to the shared data folder)")
-    return path
+    return real_sample("nba", name)
 
 
 @pytest.fixture(scope="module")
