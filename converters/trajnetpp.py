@@ -9,7 +9,9 @@ Each line is a scene record ``{"scene": {"id", "p", "s", "e", "fps", "tag"}}`` o
 ``(e - s) / 20`` frame numbers (10 for ETH/UCY, 1 for L-CAS), so sample index = (f - first f) / step.
 
 Transform: none. x, y are already metres on the ground plane (z up). Modalities: traj only.
-Scene records (primary pedestrian, tags) are not copied: windows are rebuilt for every agent.
+Windows are built for every agent. The scene records themselves (primary pedestrian, 21 samples, Type I-IV tag
+and interaction sub-tags) are kept as the dataset's benchmark scenes: ``SETTING.scenes.parquet`` for the
+``trajnetpp`` setting, which ``mtm eval --scenes`` scores as Trajnet++ does (primary pedestrian only, per type).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 from unihumotion.errors import FormatError
 from unihumotion.rawio import check_unique, numbered_lines
 from unihumotion.schema import exact_fps
-from unihumotion.sequence import Sequence, tracks_from_points
+from unihumotion.sequence import Sequence, SourceScene, tracks_from_points
 from unihumotion.synthetic import walking_crowd
 
 from .base import Converter, SequenceRef
@@ -37,6 +39,24 @@ def _split_of(path: Path, root: Path, default: str = "train") -> str:
         if p in SPLIT_FOLDERS:
             return p
     return default
+
+
+def _scene_ids(s: dict, path: Path, lineno: int) -> tuple[int, int]:
+    sid, p = s.get("id"), s.get("p")
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in (sid, p)):
+        raise FormatError("scene record needs integer id and p", path, lineno)
+    return sid, p
+
+
+def _scene_tag(s: dict, path: Path, lineno: int) -> tuple[int, tuple[int, ...]]:
+    """``tag`` is [main type, [sub types]] (trajnetplusplustools), a bare main type, or absent (0)."""
+    tag = s.get("tag", 0)
+    if isinstance(tag, int) and not isinstance(tag, bool):
+        return tag, ()
+    if (isinstance(tag, list) and len(tag) == 2 and isinstance(tag[0], int) and isinstance(tag[1], list)
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in tag[1])):
+        return tag[0], tuple(tag[1])
+    raise FormatError(f"scene tag must be [type, [sub types]] or an integer, got {tag!r}", path, lineno)
 
 
 class TrajnetppConverter(Converter):
@@ -68,6 +88,7 @@ RAW/
     def read(self, ref: SequenceRef) -> Sequence:
         path = Path(ref.path)
         rows: list[tuple[int, int, float, float, int]] = []
+        scene_recs: list[tuple[int, int, int, int, int, tuple[int, ...], int]] = []  # id, p, s, e, tag, subs, line
         fps_seen: set[float] = set()
         steps: set[int] = set()
         for lineno, line in numbered_lines(path):
@@ -105,6 +126,8 @@ RAW/
                 fps_seen.add(float(fps))
                 if (end - start) % 20 == 0 and end > start:
                     steps.add(int((end - start) // 20))
+                scene_recs.append((*_scene_ids(s, path, lineno), int(start), int(end), *_scene_tag(s, path, lineno),
+                                   lineno))
             else:
                 raise FormatError("expected a scene or track record", path, lineno)
         if not rows:
@@ -124,7 +147,13 @@ RAW/
             raise FormatError(f"frame {bad[1]} is not on the {step}-frame grid starting at {f0}", path, bad[4])
         agents = tracks_from_points(arr[:, 0], (arr[:, 1] - f0) // step, [(x, y) for _, _, x, y, _ in rows],
                                     "pedestrian", str(path), np.array([r[4] for r in rows]))
-        return Sequence(self.name, ref.split, ref.name, source_fps, agents, meta={"frame_step": step})
+        scenes = []
+        for sid, p, start, end, tag, subs, lineno in scene_recs:
+            if (start - f0) % step or (end - start) % step or end <= start:
+                raise FormatError(f"scene {sid} (s={start}, e={end}) is not on the {step}-frame grid starting at {f0}",
+                                  path, lineno)
+            scenes.append(SourceScene(sid, p, (start - f0) // step, (end - start) // step + 1, tag, subs))
+        return Sequence(self.name, ref.split, ref.name, source_fps, agents, meta={"frame_step": step}, scenes=scenes)
 
     @classmethod
     def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1, frames: int = 600, agents: int = 24) -> None:
@@ -136,7 +165,8 @@ RAW/
             for tr in tracks:
                 for s in range(0, len(tr.frames) - 20, 2):
                     lines.append({"scene": {"id": scene_id, "p": tr.agent, "s": int(tr.frames[s]) * 10,
-                                            "e": int(tr.frames[s + 20]) * 10, "fps": 2.5, "tag": [2, []]}})
+                                            "e": int(tr.frames[s + 20]) * 10, "fps": 2.5,
+                                            "tag": [1 + scene_id % 4, [] if scene_id % 4 != 2 else [1]]}})
                     scene_id += 1
             recs = sorted((int(f), tr.agent, x, y) for tr in tracks for f, (x, y) in zip(tr.frames, tr.xy))
             lines += [{"track": {"f": f * 10, "p": p, "x": round(float(x), 2), "y": round(float(y), 2)}}

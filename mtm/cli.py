@@ -71,11 +71,13 @@ def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out
 @click.option("--pose-keep-ratio", default=1.0, type=float, help="fraction of joints kept at inference")
 @click.option("--mpjpe-ms", default="160,400,720,1000", help="MPJPE horizons in ms")
 @click.option("--nba", is_flag=True, help="NBA protocol: report trajectory errors in LED units (ft x 28/94)")
+@click.option("--scenes", is_flag=True, help="score only the benchmark scenes the source defines (Trajnet++ scene records: "
+              "primary pedestrian, per-type results under by_tag) instead of every window")
 @click.option("--batch-size", default=64, type=int)
 @click.option("--max-batches", default=0, type=int)
 @click.option("--json", "json_out", default=None, type=click.Path(dir_okay=False), help="write the result here")
 def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inputs, pose_noise_std, pose_keep_ratio,
-             mpjpe_ms, nba, batch_size, max_batches, json_out) -> None:
+             mpjpe_ms, nba, scenes, batch_size, max_batches, json_out) -> None:
     """Evaluate a checkpoint or a baseline on one split."""
     from .baselines import ConstantVelocity
     from .checkpoint import load_checkpoint, model_from_checkpoint
@@ -96,9 +98,10 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
         names = _csv(datasets)
     if not 0 < pose_keep_ratio <= 1:
         _fail("--pose-keep-ratio must be in (0, 1]")
-    sources = open_sources(data, split, names, setting)
+    sources = open_sources(data, split, names, setting, scenes=scenes)
     if not sources:
-        _fail(f"no {split!r} windows in {data}" + (f" for setting {setting!r}" if setting else ""))
+        _fail(f"no {split!r} {'scenes' if scenes else 'windows'} in {data}"
+              + (f" for setting {setting!r}" if setting else ""))
     results = []
     for src in sources:
         r = evaluate_source(model, src, cfg, batch_size=batch_size, inputs=_csv(inputs) or None,
@@ -113,6 +116,9 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
         if r.get("mpjpe_ms"):
             line += "  mpjpe_ms " + " ".join(f"{k}:{v:.1f}" for k, v in r["mpjpe_ms"].items() if v is not None)
         click.echo(line)
+        for tag, t in r.get("by_tag", {}).items():
+            click.echo(f"  tag {tag}: samples {t['samples']}  ade {t['ade']:.4f}  fde {t['fde']:.4f}  "
+                       f"min_ade {t['min_ade']:.4f}  min_fde {t['min_fde']:.4f}")
     if json_out:
         obj = results[0] if len(results) == 1 else {"results": results}
         Path(json_out).write_text(json.dumps(obj, indent=2) + "\n")

@@ -3,7 +3,8 @@
 Data come only through ``unihumotion.open(OUT)``: a ``WindowSet.batch(indices)`` gives raw world coordinates with
 NaN where absent. Here we:
   * keep the ego and up to N neighbours, nearest by distance over the OBSERVED frames only;
-  * translate everything so the ego's last observed position is the origin, optionally rotate about z;
+  * translate everything so the ego's last observed position is the origin; optionally rotate about z, at random
+    (training) or so that the ego's last observed step points along +x (``model.heading_frame``, always);
   * express pose as per-joint displacement since the last observation (as the reference) or root-relative;
   * turn NaN into (zero value, False validity) pairs; the model drops invalid tokens.
 """
@@ -75,6 +76,22 @@ def _last_valid(x: np.ndarray, ok: np.ndarray, obs: int) -> np.ndarray:
     return np.where(o.any(2)[:, :, None, ..., None], val, np.nan)
 
 
+def heading_angle(traj: np.ndarray, ok: np.ndarray, obs: int) -> np.ndarray:
+    """Rotation (W,) that turns the ego's last observed step (between its last two valid observed positions) to +x.
+
+    traj (W, A, T, 2) and ok (W, A, T) with the ego in slot 0; 0 where the ego has fewer than two valid
+    observed positions or did not move.
+    """
+    o = ok[:, 0, :obs]
+    t = np.arange(obs)
+    last = np.where(o, t, -1).max(1)
+    prev = np.where(o & (t < last[:, None]), t, -1).max(1)
+    rows = np.arange(len(o))
+    d = traj[rows, 0, np.maximum(last, 0)] - traj[rows, 0, np.maximum(prev, 0)]
+    moving = (prev >= 0) & (np.hypot(d[:, 0], d[:, 1]) > 1e-6)
+    return np.where(moving, -np.arctan2(d[:, 1], d[:, 0]), 0.0)
+
+
 def _rotate(xy: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Rotate (..., 2+) about z by per-window angles; c, s are (W,) and broadcast from the front."""
     shape = (-1,) + (1,) * (xy.ndim - 2)
@@ -120,6 +137,8 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
         origin = np.full((W, 2), np.nan, np.float32)
     origin = np.nan_to_num(origin).astype(np.float32)
     angle = rng.uniform(0, 2 * math.pi, W) if (train and t.rotate and rng is not None) else np.zeros(W)
+    if cfg.model.heading_frame and "traj" in raw:
+        angle = np.mod(angle + heading_angle(raw["traj"], ok["traj"], To), 2 * math.pi)
     c, s = np.cos(angle).astype(np.float32), np.sin(angle).astype(np.float32)
     rotating = bool(np.any(angle))
 
@@ -184,17 +203,20 @@ class Source:
     split: str
     setting: str
     windows: Any  # unihumotion WindowSet (or anything with len() and .batch(indices, modalities=...))
+    scenes: bool = False  # the source's own benchmark scenes rather than every window
 
     def __len__(self) -> int:
         return len(self.windows)
 
     @property
     def name(self) -> str:
-        return f"{self.dataset}/{self.split}/{self.setting}"
+        return f"{self.dataset}/{self.split}/{self.setting}" + (" scenes" if self.scenes else "")
 
 
-def open_sources(path: Any, split: str, datasets: Sequence[str] = (), setting: str = "") -> list[Source]:
-    """Every (dataset, setting) with windows in ``split``; raises ValueError naming what is there otherwise."""
+def open_sources(path: Any, split: str, datasets: Sequence[str] = (), setting: str = "",
+                 scenes: bool = False) -> list[Source]:
+    """Every (dataset, setting) with windows in ``split`` (with ``scenes``: with source-defined benchmark scenes,
+    e.g. Trajnet++ scene records); raises ValueError naming what is there otherwise."""
     import unihumotion
 
     ds = unihumotion.open(path)
@@ -206,13 +228,13 @@ def open_sources(path: Any, split: str, datasets: Sequence[str] = (), setting: s
     for name in names:
         if split not in ds.splits(name):
             continue
-        present = ds.settings(name, split)
+        present = ds.scene_settings(name, split) if scenes else ds.settings(name, split)
         for st in [setting] if setting else present:
             if st not in present:
                 continue
-            ws = ds.windows(name, split, st)
+            ws = ds.windows(name, split, st, scenes=scenes)
             if len(ws) > 0:
-                out.append(Source(name, split, st, ws))
+                out.append(Source(name, split, st, ws, scenes))
     return out
 
 

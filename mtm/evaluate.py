@@ -48,7 +48,9 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
     was = model.training
     model.eval()
     acc = None
-    for i, (_, b) in enumerate(batches(src, cfg, batch_size, max_batches)):
+    index = src.windows.index if hasattr(src.windows, "index") else None
+    tags = index["tag"].to_numpy() if index is not None and "tag" in index.column_names else None
+    for i, (idx, b) in enumerate(batches(src, cfg, batch_size, max_batches)):
         b = perturb_pose(b, pose_noise_std, pose_keep_ratio, seed=i).to(device)
         if acc is None:
             acc = MetricAccumulator(b.fps, b.pred_frames, b.pose_pred_frames, horizons, mpjpe_ms,
@@ -56,11 +58,14 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
         out = model(b, inputs=inputs)
         pose = out.get("pose")
         pose_ok = (b.y_pose_valid & out["pose_valid"]) if pose is not None else None
-        acc.update(out["traj"], out["scores"], b.y_traj, b.y_traj_valid, pose, b.y_pose, pose_ok)
+        acc.update(out["traj"], out["scores"], b.y_traj, b.y_traj_valid, pose, b.y_pose, pose_ok,
+                   groups=None if tags is None else tags[idx])
     model.train(was)
     res = acc.result() if acc is not None else {"samples": 0}
     res.update({"dataset": src.dataset, "split": src.split, "setting": src.setting,
-                "units": "LED (feet x 28/94)" if nba_units else "m"})
+                "units": "LED (feet x 28/94)" if nba_units else "m", "windows": "scenes" if src.scenes else "all"})
+    if "by_group" in res:  # the groups are the source's scene tags (Trajnet++: 1 static ... 4 non-interacting)
+        res["by_tag"] = res.pop("by_group")
     if inputs is not None:
         res["inputs"] = list(inputs)
     if pose_noise_std:

@@ -30,6 +30,7 @@ class MetricAccumulator:
         self.ms = {int(ms): round(ms / 1000 * fps) - 1 for ms in mpjpe_ms}
         self.ms = {ms: f for ms, f in self.ms.items() if 0 <= f < pose_pred_frames}
         self.vals: dict[str, list[float]] = {}
+        self.groups: list[int] = []  # per sample, when update() is given groups (e.g. Trajnet++ scene types)
         self.k = 0
 
     def _add(self, key: str, v: Tensor) -> None:
@@ -37,11 +38,14 @@ class MetricAccumulator:
 
     @torch.no_grad()
     def update(self, traj: Tensor, scores: Tensor, y: Tensor, ok: Tensor, pose: Tensor | None = None,
-               y_pose: Tensor | None = None, pose_ok: Tensor | None = None) -> None:
-        """traj (B,Tp,K,2), scores (B,K), y (B,Tp,2), ok (B,Tp); pose (B,Tpp,J,3) with y_pose, pose_ok (B,Tpp,J)."""
+               y_pose: Tensor | None = None, pose_ok: Tensor | None = None, groups: np.ndarray | None = None) -> None:
+        """traj (B,Tp,K,2), scores (B,K), y (B,Tp,2), ok (B,Tp); pose (B,Tpp,J,3) with y_pose, pose_ok (B,Tpp,J);
+        groups (B,) integer labels to also report trajectory metrics per group."""
         self.k = traj.shape[2]
         err = torch.linalg.vector_norm(traj - y[:, :, None], dim=-1).double() * self.scale  # (B, Tp, K)
         has = ok.any(1)
+        if groups is not None:
+            self.groups.extend(np.asarray(groups)[has.cpu().numpy()].tolist())
         err, okk, sc = err[has], ok[has], scores[has]
         best = sc.argmax(1)
         nan = torch.tensor(float("nan"), dtype=err.dtype)
@@ -69,6 +73,11 @@ class MetricAccumulator:
             r[key] = _nanmean(self.vals.get(key, []))
         r["per_horizon"] = {f"{h:g}": {key: _nanmean(self.vals.get(f"{h:g}/{key}", []))
                                        for key in ("ade", "fde", "min_ade", "min_fde")} for h in self.horizons}
+        if self.groups:
+            g = np.asarray(self.groups)
+            r["by_group"] = {str(v): {"samples": int((g == v).sum())} | {
+                key: _nanmean(np.asarray(self.vals.get(key, []))[g == v].tolist())
+                for key in ("ade", "fde", "min_ade", "min_fde")} for v in np.unique(g)}
         if _nanmean(self.vals.get("mpjpe", [])) is not None:
             r["mpjpe"] = _nanmean(self.vals["mpjpe"])
             r["mpjpe_ms"] = {str(ms): _nanmean(self.vals.get(f"mpjpe/{ms}", [])) for ms in self.ms}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -87,3 +89,20 @@ def test_batch_plan_weights_epochs_and_ranks() -> None:
 def test_batch_plan_rejects_empty() -> None:
     with pytest.raises(ValueError):
         BatchPlan([], 4)
+
+
+def test_heading_frame_turns_the_last_step_to_x_and_ignores_world_rotation() -> None:
+    cfg = Config()
+    cfg.model.heading_frame = True
+    wb = FakeWindowSet(n=4, agents=3, obs=8, pred=12, fps=2.5).batch(range(4))
+    a = prepare(wb, cfg, modalities=["traj"])
+    step = (a.x["traj"][:, 0, -1] - a.x["traj"][:, 0, -2]).numpy()
+    assert np.allclose(step[:, 1], 0.0, atol=1e-5) and (step[:, 0] > 0).all()
+    # the same scenes turned and moved in the world give the same model input and target
+    th, shift = 1.1, np.array([3.0, -2.0], np.float32)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]], np.float32)
+    moved = dataclasses.replace(wb, data={"traj": wb.data["traj"] @ rot.T + shift}, present={"traj": wb.present["traj"]})
+    b = prepare(moved, cfg, modalities=["traj"])
+    assert np.allclose(a.x["traj"].numpy(), b.x["traj"].numpy(), atol=1e-4)
+    assert np.allclose(a.y_traj.numpy(), b.y_traj.numpy(), atol=1e-4)
+    assert not np.allclose(a.angle.numpy(), b.angle.numpy())

@@ -37,7 +37,7 @@ from .shards import (
     write_parquet_atomic,
 )
 from .tables import dense_to_table, sequence_table, table_to_dense
-from .windows import window_table
+from .windows import scene_table, window_table
 
 
 def parse_split_overrides(split: str | tuple[str, ...] | list[str] | None) -> tuple[str | None, dict[str, str]]:
@@ -141,13 +141,15 @@ class _Job:
     stride: int
 
 
-def _process(conv: Converter, ref: SequenceRef, job: _Job) -> tuple[pa.Table, list[pa.Table], float]:
-    """Read one sequence, resample it, and index its windows for every frame setting."""
+def _process(conv: Converter, ref: SequenceRef, job: _Job) -> tuple[pa.Table, list[pa.Table], list[pa.Table], float]:
+    """Read one sequence, resample it, and index its windows (and the source's own scenes) for every frame setting."""
     seq = conv.read(ref)
     table = sequence_table(seq, job.target_fps, job.max_gap)
     light = table.select(["dataset", "split", "sequence", "agent", "frame", "traj"])
     windows = [window_table(light, fs, job.target_fps, job.stride) for fs in job.settings]
-    return table, windows, float(seq.source_fps)
+    scenes = [scene_table(seq.scenes, seq.name, light, fs, job.target_fps, seq.source_fps)[0]
+              for fs in job.settings] if seq.scenes else []
+    return table, windows, scenes, float(seq.source_fps)
 
 
 _WORKER: dict[str, Any] = {}
@@ -239,7 +241,7 @@ def convert_dataset(
         raise UnihumotionError(f"already holds dataset {dataset!r}: pass --overwrite to replace it", out)
 
     with staged_output(out) as stage:
-        for entry in manifest.shards_of("tracks", dataset) + manifest.shards_of("windows", dataset):
+        for entry in [s for s in manifest.shards if s.dataset == dataset]:
             (stage / entry.path).unlink(missing_ok=True)
         for sub in ("tracks", "windows"):
             shutil.rmtree(stage / sub / dataset, ignore_errors=True)
@@ -247,12 +249,13 @@ def convert_dataset(
 
         writers: dict[str, TrackShardWriter] = {}
         windows: dict[tuple[str, str], list[pa.Table]] = {}
+        scenes: dict[tuple[str, str], list[pa.Table]] = {}
         counts = {"sequences": {}, "agents": {}, "frames": {}}
         source_rates: set[float] = set()
         bar = _progress(progress, len(refs), f"converting {dataset}")
         try:
             job = _Job(target_fps, max_gap, tuple(frame_settings), stride)
-            for table, seq_windows, src_fps in _results(conv, dataset, raw, options, refs, job, workers):
+            for table, seq_windows, seq_scenes, src_fps in _results(conv, dataset, raw, options, refs, job, workers):
                 source_rates.add(src_fps)
                 bar.update(1)
                 if table.num_rows == 0:
@@ -266,6 +269,9 @@ def convert_dataset(
                 counts["frames"][sp] = counts["frames"].get(sp, 0) + table.num_rows
                 for fs, w in zip(frame_settings, seq_windows):
                     windows.setdefault((sp, fs.name), []).append(w)
+                for fs, sc in zip(frame_settings, seq_scenes):
+                    if sc.num_rows:
+                        scenes.setdefault((sp, fs.name), []).append(sc)
         finally:
             bar.finish()
             for w in writers.values():
@@ -277,6 +283,8 @@ def convert_dataset(
                 manifest.shards.append(ShardEntry(rel, rows, sha256_file(stage / rel), fmt, "tracks", dataset, sp))
             for fs in frame_settings:
                 _write_windows(stage, manifest, dataset, sp, fs.name, windows.get((sp, fs.name), []))
+                if (sp, fs.name) in scenes:
+                    _write_windows(stage, manifest, dataset, sp, fs.name, scenes[(sp, fs.name)], kind="scenes")
         for fs in frame_settings:
             manifest.frame_settings[fs.name] = fs.to_dict()
         entry = DatasetEntry(
@@ -309,13 +317,14 @@ def _is_synthetic(raw: Path) -> bool:
 
 
 def _write_windows(root: Path, manifest: Manifest, dataset: str, split: str, setting: str,
-                   tables: list[pa.Table]) -> None:
-    schema = get_schema().window_arrow_schema()
+                   tables: list[pa.Table], kind: str = "windows") -> None:
+    """Write one window index (kind "windows") or one table of the source's scenes (kind "scenes")."""
+    schema = get_schema().scene_arrow_schema() if kind == "scenes" else get_schema().window_arrow_schema()
     table = pa.concat_tables(tables) if tables else schema.empty_table()
-    rel = window_path(dataset, split, setting)
+    rel = window_path(dataset, split, setting, kind)
     write_parquet_atomic(table, root / rel)
     manifest.shards = [s for s in manifest.shards if s.path != rel]
-    manifest.shards.append(ShardEntry(rel, table.num_rows, sha256_file(root / rel), "parquet", "windows",
+    manifest.shards.append(ShardEntry(rel, table.num_rows, sha256_file(root / rel), "parquet", kind,
                                       dataset, split, setting))
 
 
@@ -368,7 +377,7 @@ def merge_outputs(inputs: list[str | Path], out: str | Path, progress: bool = Fa
         raise UnihumotionError("merge output must be a new or empty directory", out)
     manifests = [(Path(p), Manifest.load(p)) for p in inputs]
     merged = Manifest.new()
-    windows: dict[tuple[str, str, str], list[pa.Table]] = {}
+    windows: dict[tuple[str, str, str, str], list[pa.Table]] = {}
     with staged_output(out) as stage:
         part_no: dict[tuple[str, str], int] = {}
         for root, m in manifests:
@@ -381,8 +390,8 @@ def merge_outputs(inputs: list[str | Path], out: str | Path, progress: bool = Fa
             for s in sorted(m.shards, key=lambda s: s.path):
                 if sha256_file(root / s.path) != s.sha256:
                     raise UnihumotionError("checksum mismatch: run `unihumotion validate` on it", root / s.path)
-                if s.kind == "windows":
-                    windows.setdefault((s.dataset, s.split, s.setting), []).append(pq.read_table(root / s.path))
+                if s.kind in ("windows", "scenes"):
+                    windows.setdefault((s.kind, s.dataset, s.split, s.setting), []).append(pq.read_table(root / s.path))
                     continue
                 key = (s.dataset, s.split)
                 n = part_no.get(key, 0)
@@ -395,8 +404,8 @@ def merge_outputs(inputs: list[str | Path], out: str | Path, progress: bool = Fa
                     shutil.copy2(root / s.path, stage / rel)
                 merged.shards.append(dataclasses.replace(s, path=rel))
             merged.frame_settings.update(m.frame_settings)
-        for (d, sp, setting), tables in sorted(windows.items()):
-            _write_windows(stage, merged, d, sp, setting, tables)
+        for (kind, d, sp, setting), tables in sorted(windows.items()):
+            _write_windows(stage, merged, d, sp, setting, tables, kind)
         merged.save(stage)
     return merged
 

@@ -29,6 +29,11 @@ def render_schema_md() -> str:
                    f"{m.description}{aux} |")
     out += ["", "## Window columns", "", "| column | type |", "|---|---|"]
     out += [f"| `{n}` | {t} |" for n, t in s.window_columns]
+    out += ["", "## Scene columns", "",
+            "Benchmark scenes that a source defines itself (Trajnet++ scene records) are stored per frame setting next "
+            "to the windows, as `windows/DATASET/SPLIT/SETTING.scenes.parquet`: the window columns, then these.", "",
+            "| column | type | description |", "|---|---|---|"]
+    out += [f"| `{c['name']}` | {c['dtype']} | {c.get('doc', '')} |" for c in s.raw.get("scene_columns", ())]
     out += ["", "## Frame settings", "", "| name | observation s | prediction s | fps | frames | description |",
             "|---|---|---|---|---|---|"]
     out += [f"| `{f.name}` | {f.obs_seconds:g} | {f.pred_seconds:g} | {float(f.fps):g} | "

@@ -21,7 +21,7 @@ class ShardEntry:
     rows: int
     sha256: str
     format: str  # parquet | hdf5
-    kind: str  # tracks | windows
+    kind: str  # tracks | windows | scenes (the source's own benchmark scenes, window columns + scene columns)
     dataset: str
     split: str
     setting: str | None = None

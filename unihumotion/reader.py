@@ -230,11 +230,24 @@ class UnifiedDataset:
         """Track rows as a pandas DataFrame (modalities as numpy arrays per row)."""
         return self.tracks(dataset, split, columns).to_pandas()
 
-    def windows(self, dataset: str, split: str, setting: str) -> WindowSet:
-        shard = self.manifest.shards_of("windows", dataset, split, setting)
-        if not shard:
-            have = ", ".join(self.settings(dataset, split)) or "none"
-            raise UnihumotionError(
-                f"no {setting!r} windows for {dataset}/{split} (have: {have}); build them with "
-                f"`unihumotion windows {self.path} --setting {setting}`", self.path)
+    def windows(self, dataset: str, split: str, setting: str, scenes: bool = False) -> WindowSet:
+        """Every window of a frame setting or, with ``scenes``, only the benchmark scenes the source defines itself
+        (Trajnet++ scene records: the primary pedestrian as ego; the index then also has the scene columns)."""
+        if scenes:
+            shard = self.manifest.shards_of("scenes", dataset, split, setting)
+            if not shard:
+                have = ", ".join(self.scene_settings(dataset, split)) or "none"
+                raise UnihumotionError(f"{dataset}/{split} has no source-defined {setting!r} scenes (settings with "
+                                       f"scenes: {have})", self.path)
+        else:
+            shard = self.manifest.shards_of("windows", dataset, split, setting)
+            if not shard:
+                have = ", ".join(self.settings(dataset, split)) or "none"
+                raise UnihumotionError(
+                    f"no {setting!r} windows for {dataset}/{split} (have: {have}); build them with "
+                    f"`unihumotion windows {self.path} --setting {setting}`", self.path)
         return WindowSet(self, dataset, split, self.frame_setting(setting), pq.read_table(self.path / shard[0].path))
+
+    def scene_settings(self, dataset: str, split: str) -> list[str]:
+        """Frame settings for which the source defined its own benchmark scenes (see :meth:`windows`)."""
+        return sorted({s.setting for s in self.manifest.shards_of("scenes", dataset, split)})

@@ -170,6 +170,7 @@ class Schema:
     bones: tuple[tuple[int, int, bool], ...]
     key_columns: tuple[tuple[str, str], ...]
     window_columns: tuple[tuple[str, str], ...]
+    scene_columns: tuple[tuple[str, str], ...]
     max_fps: int
     table1_order: tuple[str, ...]
 
@@ -208,6 +209,11 @@ class Schema:
 
     def window_arrow_schema(self) -> pa.Schema:
         fields = [pa.field(n, _ARROW_TYPES[t], nullable=False) for n, t in self.window_columns]
+        return pa.schema(fields, metadata={b"unihumotion.schema_version": self.version.encode()})
+
+    def scene_arrow_schema(self) -> pa.Schema:
+        """Benchmark scenes defined by the source (Trajnet++ scene records): window columns, then scene columns."""
+        fields = [pa.field(n, _ARROW_TYPES[t], nullable=False) for n, t in self.window_columns + self.scene_columns]
         return pa.schema(fields, metadata={b"unihumotion.schema_version": self.version.encode()})
 
 
@@ -266,6 +272,7 @@ def _build(raw: dict[str, Any], origin: str) -> Schema:
             bones=bones,
             key_columns=tuple((c["name"], c["dtype"]) for c in raw["key_columns"]),
             window_columns=tuple((c["name"], c["dtype"]) for c in raw["window_columns"]),
+            scene_columns=tuple((c["name"], c["dtype"]) for c in raw.get("scene_columns", ())),
             max_fps=int(raw["max_fps"]),
             table1_order=tuple(raw.get("table1_order", datasets)),
         )

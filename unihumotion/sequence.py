@@ -60,6 +60,19 @@ class AgentTrack:
             self.present[name] = mask
 
 
+@dataclass(frozen=True)
+class SourceScene:
+    """A benchmark scene the source defines itself (a Trajnet++ scene record): one primary agent (the ego) over
+    ``length`` consecutive samples from source sample index ``start``, with the source's category tags."""
+
+    scene_id: int
+    ego: int
+    start: int
+    length: int
+    tag: int = 0
+    sub_tags: tuple[int, ...] = ()
+
+
 @dataclass
 class Sequence:
     """One sequence (scene, clip, motion or sample) of a dataset, at its source sampling rate."""
@@ -73,6 +86,9 @@ class Sequence:
     annotation_step: int = 1
     """Source frames between two annotated samples when frames index a video annotated sparsely (ETH obsmat:
     every 6th frame of a 15 fps video); ``--max-gap`` counts annotated samples."""
+    scenes: list[SourceScene] = field(default_factory=list)
+    """Benchmark scenes defined by the source; they become ``SETTING.scenes.parquet`` for each frame setting at the
+    source rate whose window length equals theirs."""
 
     def __post_init__(self) -> None:
         self.source_fps = exact_fps(self.source_fps, f"sequence {self.name}: source fps")

@@ -25,8 +25,10 @@ def track_shard_path(dataset: str, split: str, part: int, fmt: str) -> str:
     return f"{TRACKS_DIR}/{dataset}/{split}/part-{part:05d}{FORMATS[fmt]}"
 
 
-def window_path(dataset: str, split: str, setting: str) -> str:
-    return f"{WINDOWS_DIR}/{dataset}/{split}/{setting}.parquet"
+def window_path(dataset: str, split: str, setting: str, kind: str = "windows") -> str:
+    """Where the windows (or, with kind "scenes", the source's benchmark scenes) of one frame setting live."""
+    suffix = ".scenes.parquet" if kind == "scenes" else ".parquet"
+    return f"{WINDOWS_DIR}/{dataset}/{split}/{setting}{suffix}"
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:

@@ -37,6 +37,13 @@ def _windows_with(ds: UnifiedDataset, dataset: str, split: str, setting: str) ->
     return out
 
 
+def _scene_tags(ds: UnifiedDataset, dataset: str, split: str, setting: str) -> dict[str, int]:
+    """Source-defined scenes of one setting, in total and per main tag (Trajnet++ types I-IV as 1-4)."""
+    tags = ds.windows(dataset, split, setting, scenes=True).index["tag"].to_numpy()
+    values, counts = np.unique(tags, return_counts=True)
+    return {"scenes": len(tags)} | {f"tag_{v}": int(c) for v, c in zip(values, counts)}
+
+
 def compute_stats(ds: UnifiedDataset, with_windows: bool = True) -> dict[str, Any]:
     """Statistics of every dataset and split (JSON-ready)."""
     schema = get_schema()
@@ -86,6 +93,9 @@ def compute_stats(ds: UnifiedDataset, with_windows: bool = True) -> dict[str, An
                                        for q in QUANTILES}
             if with_windows:
                 s["windows"] = {st: _windows_with(ds, name, split, st) for st in ds.settings(name, split)}
+            scene_settings = ds.scene_settings(name, split)
+            if scene_settings:
+                s["scenes"] = {st: _scene_tags(ds, name, split, st) for st in scene_settings}
             dstats["splits"][split] = s
         result["datasets"][name] = dstats
     return result
@@ -127,6 +137,7 @@ def render_stats(stats: dict[str, Any], split: str = "train") -> str:
     for name, d in stats["datasets"].items():
         for sp, s in d["splits"].items():
             win = ", ".join(f"{k}: {v['windows']:,}" for k, v in s.get("windows", {}).items())
+            win += "".join(f" ({k} scenes: {v['scenes']:,})" for k, v in s.get("scenes", {}).items())
             miss = s.get("missing_joint_share")
             rows.append([name, sp, f"{s['sequences']:,}", f"{s['agents']:,}", f"{s['rows']:,}", f"{s['hours']:.2f}",
                          f"{d['target_fps']:g}", "-" if miss is None else f"{100 * miss:.1f}%", win or "-"])

@@ -183,8 +183,10 @@ def _check_bones(rep: Report, s, pose3d, seq, agent, tolerance: float) -> None:
 def _check_windows(rep: Report, out: Path, manifest: Manifest, s, path: Path) -> None:
     schema = get_schema()
     table = pq.read_table(path)
-    if not table.schema.equals(schema.window_arrow_schema(), check_metadata=False):
-        rep.error(s.path, f"columns differ from the window schema: {table.schema.names}")
+    scenes = s.kind == "scenes"
+    want = schema.scene_arrow_schema() if scenes else schema.window_arrow_schema()
+    if not table.schema.equals(want, check_metadata=False):
+        rep.error(s.path, f"columns differ from the {'scene' if scenes else 'window'} schema: {table.schema.names}")
         return
     if table.num_rows != s.rows:
         rep.error(s.path, f"{table.num_rows} rows, manifest says {s.rows}")
@@ -213,4 +215,5 @@ def _check_windows(rep: Report, out: Path, manifest: Manifest, s, path: Path) ->
         ok &= lookup.contains(w_seq, ego, start + i * step)
     if not ok.all():
         k = int(np.flatnonzero(~ok)[0])
-        rep.error(s.path, f"{int((~ok).sum())} windows lack the ego trajectory on some frame (first: row {k})")
+        rep.error(s.path, f"{int((~ok).sum())} {'scenes' if scenes else 'windows'} lack the ego trajectory on some "
+                          f"frame (first: row {k})")

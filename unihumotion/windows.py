@@ -8,6 +8,8 @@ import numpy as np
 import pyarrow as pa
 
 from .schema import FrameSetting, get_schema
+from .sequence import SourceScene
+from .tables import RowLookup
 
 
 def window_table(tracks: pa.Table, setting: FrameSetting, track_fps: Fraction, stride: int = 1) -> pa.Table:
@@ -78,3 +80,49 @@ def window_table(tracks: pa.Table, setting: FrameSetting, track_fps: Fraction, s
         ],
         schema=out_schema,
     )
+
+
+def scene_table(scenes: list[SourceScene], sequence: str, tracks: pa.Table, setting: FrameSetting,
+                track_fps: Fraction, source_fps: Fraction) -> tuple[pa.Table, int]:
+    """The source's own benchmark scenes as windows of ``setting`` (window columns + scene columns).
+
+    A scene fits the setting when it was sampled at the setting's fps and spans obs + pred samples; other
+    settings get no scenes. Returns the table and how many fitting scenes were dropped because the ego's
+    trajectory is missing on some frame (e.g. cut by ``--max-gap``).
+    """
+    schema = get_schema()
+    out_schema = schema.scene_arrow_schema()
+    length = setting.obs_frames + setting.pred_frames
+    fit = [s for s in scenes if s.length == length] if Fraction(setting.fps) == Fraction(source_fps) else []
+    if not fit or tracks.num_rows == 0:
+        return out_schema.empty_table(), 0
+    step = setting.step_at(track_fps)
+    ego = np.array([s.ego for s in fit], dtype=np.int64)
+    start = np.array([s.start for s in fit], dtype=np.int64) * step
+    has = np.asarray(tracks.column("traj").is_valid().to_numpy(zero_copy_only=False), dtype=bool)
+    lookup = RowLookup(tracks.column("sequence").to_numpy(zero_copy_only=False), tracks.column("agent").to_numpy(),
+                       tracks.column("frame").to_numpy(), has)
+    names = np.full(len(fit), sequence, dtype=object)
+    ok = np.ones(len(fit), dtype=bool)
+    for i in range(length):
+        ok &= lookup.contains(names, ego, start + i * step)
+    kept = [s for s, k in zip(fit, ok) if k]
+    n = len(kept)
+    dataset, split = tracks.column("dataset")[0].as_py(), tracks.column("split")[0].as_py()
+    table = pa.Table.from_arrays(
+        [
+            pa.array([dataset] * n, pa.string()),
+            pa.array([split] * n, pa.string()),
+            pa.array([sequence] * n, pa.string()),
+            pa.array(ego[ok]),
+            pa.array(start[ok]),
+            pa.array(np.full(n, setting.obs_frames, dtype=np.int64)),
+            pa.array(np.full(n, setting.pred_frames, dtype=np.int64)),
+            pa.array(np.full(n, float(setting.fps))),
+            pa.array([s.scene_id for s in kept], pa.int64()),
+            pa.array([s.tag for s in kept], pa.int64()),
+            pa.array([",".join(map(str, s.sub_tags)) for s in kept], pa.string()),
+        ],
+        schema=out_schema,
+    )
+    return table, int((~ok).sum())
