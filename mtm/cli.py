@@ -131,12 +131,14 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
 @click.option("--setting", default="")
 @click.option("--datasets", default="")
 @click.option("--batch-size", default=64, type=int)
+@click.option("--scenes", is_flag=True, help="predict the source's own benchmark scenes (adds a scene_id column)")
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False))
-def predict_cmd(checkpoint, data, split, setting, datasets, batch_size, out) -> None:
+def predict_cmd(checkpoint, data, split, setting, datasets, batch_size, scenes, out) -> None:
     """Write predictions (world coordinates) per window, with the window ids, to a Parquet file."""
     from .predict import predict
 
-    n = predict(checkpoint, data, out, split=split, setting=setting, datasets=_csv(datasets), batch_size=batch_size)
+    n = predict(checkpoint, data, out, split=split, setting=setting, datasets=_csv(datasets), batch_size=batch_size,
+                scenes=scenes)
     click.echo(f"wrote {n} predictions to {out}")
 
 

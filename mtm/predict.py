@@ -3,6 +3,8 @@
 Columns: dataset, split, setting, sequence, ego, start_frame, fps, pred_frames, k, best (index of the best-scored
 mode), scores (K), traj (K x Tp x 2 flattened, world metres), pose_frames, pose_mode, pose (Tpp x 39 x 3 flattened:
 world metres for the displacement representation, root-relative metres otherwise; null when no pose is predicted).
+With ``scenes`` (the source's own benchmark scenes, e.g. Trajnet++ scene records) a ``scene_id`` column follows
+``start_frame``.
 """
 
 from __future__ import annotations
@@ -29,18 +31,22 @@ def to_world(b: Batch, traj: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split: str = "test", setting: str = "",
-            datasets: Sequence[str] = (), batch_size: int = 64) -> int:
+            datasets: Sequence[str] = (), batch_size: int = 64, scenes: bool = False) -> int:
     ck = load_checkpoint(checkpoint)
     model, cfg = model_from_checkpoint(ck)
     model.eval()
-    sources = open_sources(data, split, list(datasets) or ck.get("datasets", []), setting or ck.get("setting", ""))
+    sources = open_sources(data, split, list(datasets) or ck.get("datasets", []), setting or ck.get("setting", ""),
+                           scenes=scenes)
     if not sources:
-        raise ValueError(f"no {split!r} windows to predict in {data}")
-    cols: dict[str, list] = {k: [] for k in ("dataset", "split", "setting", "sequence", "ego", "start_frame", "fps",
-                                             "pred_frames", "k", "best", "scores", "traj", "pose_frames", "pose_mode",
-                                             "pose")}
+        raise ValueError(f"no {split!r} {'scenes' if scenes else 'windows'} to predict in {data}")
+    names = ["dataset", "split", "setting", "sequence", "ego", "start_frame", "scene_id", "fps", "pred_frames", "k",
+             "best", "scores", "traj", "pose_frames", "pose_mode", "pose"]
+    cols: dict[str, list] = {k: [] for k in names if scenes or k != "scene_id"}
     for src in sources:
-        for _, b in batches(src, cfg, batch_size):
+        scene_ids = src.windows.index["scene_id"].to_numpy() if scenes else None
+        for idx, b in batches(src, cfg, batch_size):
+            if scene_ids is not None:
+                cols["scene_id"].extend(scene_ids[idx].tolist())
             o = model(b)
             traj = to_world(b, o["traj"]).permute(0, 2, 1, 3)  # (B, K, Tp, 2)
             pose = None
@@ -68,6 +74,9 @@ def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split:
                 cols["pose"].append(np.asarray(pose[i]).reshape(-1).tolist() if has else None)
     types = {"traj": pa.list_(pa.float32()), "scores": pa.list_(pa.float32()), "pose": pa.list_(pa.float32())}
     table = pa.table({k: pa.array(v, type=types.get(k)) for k, v in cols.items()})
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(table, out)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    pq.write_table(table, tmp)
+    tmp.replace(out)  # a failed run never leaves half a file at OUT
     return table.num_rows

@@ -55,13 +55,16 @@ def main() -> None:
         cmd += ["--max-steps", str(a.max_steps)]
     subprocess.run(cmd, check=True)
     results = {}
-    for ds, setting in (("trajnetpp", "trajnetpp"), ("eth_ucy", "eth_ucy"), ("eth_ucy", "trajnetpp")):
+    # every window of the held-out file, then (Trajnet++) only its official scenes: primary pedestrian, per type
+    for ds, setting, scenes in (("trajnetpp", "trajnetpp", False), ("trajnetpp", "trajnetpp", True),
+                                ("eth_ucy", "eth_ucy", False), ("eth_ucy", "trajnetpp", False)):
         for model in ("mtm", "cv"):
-            j = work / f"{ds}_{setting}_{model}.json"
+            name = setting + (" scenes" if scenes else "")
+            j = work / f"{ds}_{name.replace(' ', '_')}_{model}.json"
             args = ["eval", "--data", str(out), "--split", "test", "--datasets", ds, "--setting", setting, "--json", str(j)]
             args += ["--checkpoint", str(run / "best.pt")] if model == "mtm" else ["--model", "cv", "--config", a.config]
-            subprocess.run(mtm + args, check=True)
-            results[f"{ds}/{setting}/{model}"] = json.loads(j.read_text())
+            subprocess.run(mtm + args + (["--scenes"] if scenes else []), check=True)
+            results[f"{ds}/{name}/{model}"] = json.loads(j.read_text())
     (work / "summary.json").write_text(json.dumps(results, indent=2))
     print("| data / setting | model | samples | ADE | FDE | minADE@K | minFDE@K |")
     print("|---|---|---|---|---|---|---|")

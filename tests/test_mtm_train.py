@@ -96,6 +96,18 @@ def test_cli_train_then_eval(out: Path, tmp_path: Path) -> None:
 
     t = pq.read_table(pred)
     assert t.num_rows == obj["samples"] and {"sequence", "ego", "start_frame", "traj", "scores"} <= set(t.column_names)
+    # the Trajnet++ scene records only: eval per type, predictions with their scene ids
+    r = CliRunner().invoke(main, ["eval", "--checkpoint", str(run / "best.pt"), "--data", str(out), "--scenes",
+                                  "--json", str(res)])
+    assert r.exit_code == 0, r.output
+    sc = json.loads(res.read_text())
+    assert sc["windows"] == "scenes" and 0 < sc["samples"] < obj["samples"]
+    assert sum(v["samples"] for v in sc["by_tag"].values()) == sc["samples"]
+    r = CliRunner().invoke(main, ["predict", "--checkpoint", str(run / "best.pt"), "--data", str(out), "--scenes",
+                                  "--out", str(pred)])
+    assert r.exit_code == 0, r.output
+    t = pq.read_table(pred)
+    assert t.num_rows == sc["samples"] and t.column_names.index("scene_id") == t.column_names.index("start_frame") + 1
 
 
 def test_torchrun_two_processes_on_cpu(out: Path, tmp_path: Path) -> None:
