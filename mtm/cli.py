@@ -73,11 +73,13 @@ def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out
 @click.option("--nba", is_flag=True, help="NBA protocol: report trajectory errors in LED units (ft x 28/94)")
 @click.option("--scenes", is_flag=True, help="score only the benchmark scenes the source defines (Trajnet++ scene records: "
               "primary pedestrian, per-type results under by_tag) instead of every window")
+@click.option("--paired-cv", is_flag=True, help="also report the paired difference from constant velocity on the same "
+              "windows, with a 95% interval from a bootstrap over agents (vs_cv)")
 @click.option("--batch-size", default=64, type=int)
 @click.option("--max-batches", default=0, type=int)
 @click.option("--json", "json_out", default=None, type=click.Path(dir_okay=False), help="write the result here")
 def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inputs, pose_noise_std, pose_keep_ratio,
-             mpjpe_ms, nba, scenes, batch_size, max_batches, json_out) -> None:
+             mpjpe_ms, nba, scenes, paired_cv, batch_size, max_batches, json_out) -> None:
     """Evaluate a checkpoint or a baseline on one split."""
     from .baselines import ConstantVelocity
     from .checkpoint import load_checkpoint, model_from_checkpoint
@@ -106,7 +108,8 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
     for src in sources:
         r = evaluate_source(model, src, cfg, batch_size=batch_size, inputs=_csv(inputs) or None,
                             pose_noise_std=pose_noise_std, pose_keep_ratio=pose_keep_ratio,
-                            mpjpe_ms=[int(v) for v in _csv(mpjpe_ms)], nba_units=nba, max_batches=max_batches)
+                            mpjpe_ms=[int(v) for v in _csv(mpjpe_ms)], nba_units=nba, max_batches=max_batches,
+                            paired_cv=paired_cv)
         r["model"] = model_name if model_name != "mtm" else str(checkpoint)
         results.append(r)
         line = f"{src.name}: samples {r['samples']}  k {r.get('k')}"
@@ -116,6 +119,10 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
         if r.get("mpjpe_ms"):
             line += "  mpjpe_ms " + " ".join(f"{k}:{v:.1f}" for k, v in r["mpjpe_ms"].items() if v is not None)
         click.echo(line)
+        for key, v in {k: v for k, v in r.get("vs_cv", {}).items() if k in ("ade", "fde")}.items():
+            click.echo(f"  {key} minus constant velocity: {v['diff']:+.4f} (95% interval over "
+                       f"{r['vs_cv']['clusters']} agents {v['diff_95ci'][0]:+.4f} to {v['diff_95ci'][1]:+.4f}; "
+                       f"closer on {100 * v['share_better']:.0f}% of windows)")
         for tag, t in r.get("by_tag", {}).items():
             click.echo(f"  tag {tag}: samples {t['samples']}  ade {t['ade']:.4f}  fde {t['fde']:.4f}  "
                        f"min_ade {t['min_ade']:.4f}  min_fde {t['min_fde']:.4f}")

@@ -9,9 +9,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from .baselines import constant_velocity
 from .config import Config
 from .data import Batch, BatchPlan, Source, load_batch
-from .metrics import DEFAULT_MPJPE_MS, LED_UNITS, MetricAccumulator
+from .metrics import DEFAULT_MPJPE_MS, LED_UNITS, MetricAccumulator, paired_comparison
 
 
 def perturb_pose(b: Batch, noise_std_mm: float = 0.0, keep_ratio: float = 1.0, seed: int = 0) -> Batch:
@@ -44,10 +45,13 @@ def batches(src: Source, cfg: Config, batch_size: int, max_batches: int = 0,
 def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: int = 64, inputs: Sequence[str] | None = None,
                     pose_noise_std: float = 0.0, pose_keep_ratio: float = 1.0, mpjpe_ms: Sequence[int] = DEFAULT_MPJPE_MS,
                     horizons: Sequence[float] | None = None, nba_units: bool = False, max_batches: int = 0,
-                    device: torch.device | str = "cpu") -> dict[str, Any]:
+                    device: torch.device | str = "cpu", paired_cv: bool = False) -> dict[str, Any]:
+    """Metrics of ``model`` on every window of ``src``; with ``paired_cv`` also its paired difference from constant
+    velocity on the same windows, with a 95 % interval from a bootstrap over agents (``vs_cv``)."""
     was = model.training
     model.eval()
-    acc = None
+    acc = cv_acc = None
+    agents: list[str] = []
     index = src.windows.index if hasattr(src.windows, "index") else None
     tags = index["tag"].to_numpy() if index is not None and "tag" in index.column_names else None
     for i, (idx, b) in enumerate(batches(src, cfg, batch_size, max_batches)):
@@ -55,13 +59,21 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
         if acc is None:
             acc = MetricAccumulator(b.fps, b.pred_frames, b.pose_pred_frames, horizons, mpjpe_ms,
                                     LED_UNITS if nba_units else 1.0)
+            cv_acc = MetricAccumulator(b.fps, b.pred_frames, 0, horizons, (), LED_UNITS if nba_units else 1.0)
         out = model(b, inputs=inputs)
         pose = out.get("pose")
         pose_ok = (b.y_pose_valid & out["pose_valid"]) if pose is not None else None
         acc.update(out["traj"], out["scores"], b.y_traj, b.y_traj_valid, pose, b.y_pose, pose_ok,
                    groups=None if tags is None else tags[idx])
+        if paired_cv:
+            cv = constant_velocity(b)[:, :, None]
+            cv_acc.update(cv, torch.zeros(b.size, 1, device=cv.device), b.y_traj, b.y_traj_valid)
+            has = b.y_traj_valid.any(1).cpu().numpy()
+            agents += [f"{s}/{e}" for s, e, h in zip(b.meta["sequence"], b.meta["ego"], has) if h]
     model.train(was)
     res = acc.result() if acc is not None else {"samples": 0}
+    if paired_cv and acc is not None:
+        res["vs_cv"] = paired_comparison(acc, cv_acc, np.asarray(agents, dtype=object))
     res.update({"dataset": src.dataset, "split": src.split, "setting": src.setting,
                 "units": "LED (feet x 28/94)" if nba_units else "m", "windows": "scenes" if src.scenes else "all"})
     if "by_group" in res:  # the groups are the source's scene tags (Trajnet++: 1 static ... 4 non-interacting)

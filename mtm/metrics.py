@@ -82,3 +82,32 @@ class MetricAccumulator:
             r["mpjpe"] = _nanmean(self.vals["mpjpe"])
             r["mpjpe_ms"] = {str(ms): _nanmean(self.vals.get(f"mpjpe/{ms}", [])) for ms in self.ms}
         return r
+
+
+def cluster_bootstrap(diff: np.ndarray, cluster: np.ndarray, n: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95 % interval of the mean of ``diff`` when whole clusters (e.g. agents, whose stride-1 windows overlap and
+    are not independent) are resampled with replacement."""
+    _, inverse = np.unique(np.asarray(cluster), return_inverse=True)
+    sums = np.bincount(inverse, weights=diff)
+    counts = np.bincount(inverse)
+    pick = np.random.default_rng(seed).integers(0, len(sums), size=(n, len(sums)))
+    means = sums[pick].sum(1) / counts[pick].sum(1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def paired_comparison(model: MetricAccumulator, baseline: MetricAccumulator, cluster: np.ndarray) -> dict:
+    """Model minus baseline on the same samples, for ADE and FDE (best-scored mode): the mean difference, its 95 %
+    interval over clusters, and the share of samples where the model is closer (negative differences are better)."""
+    out: dict = {"clusters": int(len(np.unique(cluster)))}
+    for key in ("ade", "fde"):
+        a, b = np.asarray(model.vals.get(key, []), float), np.asarray(baseline.vals.get(key, []), float)
+        ok = np.isfinite(a) & np.isfinite(b)
+        d = a[ok] - b[ok]
+        if not d.size:
+            continue
+        lo, hi = cluster_bootstrap(d, np.asarray(cluster)[ok])
+        out[key] = {"baseline": float(b[ok].mean()), "diff": float(d.mean()), "diff_95ci": [lo, hi],
+                    "share_better": float((d < 0).mean())}
+    return out
+

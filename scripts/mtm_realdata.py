@@ -62,16 +62,20 @@ def main() -> None:
             name = setting + (" scenes" if scenes else "")
             j = work / f"{ds}_{name.replace(' ', '_')}_{model}.json"
             args = ["eval", "--data", str(out), "--split", "test", "--datasets", ds, "--setting", setting, "--json", str(j)]
-            args += ["--checkpoint", str(run / "best.pt")] if model == "mtm" else ["--model", "cv", "--config", a.config]
+            args += (["--checkpoint", str(run / "best.pt"), "--paired-cv"] if model == "mtm"
+                     else ["--model", "cv", "--config", a.config])
             subprocess.run(mtm + args + (["--scenes"] if scenes else []), check=True)
             results[f"{ds}/{name}/{model}"] = json.loads(j.read_text())
     (work / "summary.json").write_text(json.dumps(results, indent=2))
-    print("| data / setting | model | samples | ADE | FDE | minADE@K | minFDE@K |")
-    print("|---|---|---|---|---|---|---|")
+    print("| data / setting | model | samples | ADE | FDE | minADE@K | minFDE@K | ADE - CV (95% CI) | FDE - CV |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for key, r in results.items():
         ds, st, model = key.split("/")
+        vs = r.get("vs_cv", {})
+        paired = [f"{v['diff']:+.3f} ({v['diff_95ci'][0]:+.3f}, {v['diff_95ci'][1]:+.3f})" if (v := vs.get(m)) else ""
+                  for m in ("ade", "fde")]
         print(f"| {ds} / {st} | {model} | {r['samples']} | {r['ade']:.3f} | {r['fde']:.3f} | {r['min_ade']:.3f} "
-              f"| {r['min_fde']:.3f} |")
+              f"| {r['min_fde']:.3f} | {paired[0]} | {paired[1]} |")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
@@ -14,7 +15,7 @@ from mtm.baselines import ConstantVelocity
 from mtm.cli import main
 from mtm.config import Config
 from mtm.data import prepare
-from mtm.metrics import LED_UNITS, MetricAccumulator
+from mtm.metrics import LED_UNITS, MetricAccumulator, cluster_bootstrap, paired_comparison
 from mtm.synthetic import FakeWindowSet, make_synthetic_out
 
 
@@ -75,6 +76,26 @@ def test_eval_cli_json_for_baseline(synth_out: Path, tmp_path: Path) -> None:
     assert obj["k"] == 1 and obj["ade"] == pytest.approx(obj["min_ade"]) and obj["samples"] > 0
     assert obj["dataset"] == "trajnetpp" and obj["split"] == "test" and obj["setting"] == "trajnetpp"
     assert math.isfinite(obj["ade"]) and obj["fde"] >= 0
+    # constant velocity against itself: every paired difference is zero, and so is its interval
+    r = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(synth_out), "--split", "test", "--paired-cv",
+                                  "--json", str(res)])
+    assert r.exit_code == 0, r.output
+    vs = json.loads(res.read_text())["vs_cv"]
+    assert vs["ade"]["diff"] == 0 and vs["ade"]["diff_95ci"] == [0, 0] and vs["fde"]["share_better"] == 0
+    assert vs["ade"]["baseline"] == pytest.approx(obj["ade"]) and vs["clusters"] > 1
+
+
+def test_paired_comparison_bootstraps_over_clusters() -> None:
+    model, base = MetricAccumulator(1.0, 1), MetricAccumulator(1.0, 1)
+    model.vals = {"ade": [1.0, 1.0, 3.0, 3.0], "fde": [0.0, 0.0, 0.0, 0.0]}
+    base.vals = {"ade": [2.0, 2.0, 2.0, 2.0], "fde": [1.0, 1.0, 1.0, 1.0]}
+    r = paired_comparison(model, base, np.array(["a", "a", "b", "b"]))
+    assert r["clusters"] == 2 and r["ade"]["diff"] == 0 and r["ade"]["share_better"] == 0.5
+    # two clusters, mean difference -1 or +1 each: resampling them spans exactly [-1, 1]
+    assert r["ade"]["diff_95ci"] == [-1.0, 1.0]
+    assert r["fde"]["diff"] == -1 and r["fde"]["diff_95ci"] == [-1.0, -1.0] and r["fde"]["share_better"] == 1
+    lo, hi = cluster_bootstrap(np.array([-1.0, 1.0] * 50), np.arange(100) // 2)  # every cluster averages 0
+    assert lo == hi == 0
 
 
 def test_cli_user_errors_are_one_line(synth_out: Path, tmp_path: Path) -> None:
