@@ -15,7 +15,7 @@ import torch
 import unihumotion
 from converters.registry import get_converter
 from mtm.metrics import MetricAccumulator
-from unihumotion.convert import convert_dataset, merge_outputs
+from unihumotion.convert import convert_dataset, merge_outputs, reformat_output
 from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.validate import validate
 
@@ -59,7 +59,7 @@ def test_synthetic_scenes_become_scene_windows(tmp_path):
     assert rep.ok and rep.checked.get("scenes") == 1, rep.errors
 
 
-def test_scenes_missing_ego_frames_are_dropped_and_merge_keeps_scenes(tmp_path):
+def test_scenes_missing_ego_frames_are_dropped_and_merge_reformat_keep_scenes(tmp_path):
     raw = tmp_path / "raw"
     get_converter("trajnetpp").synthesize(raw, seed=2, size=2, frames=100, agents=5)
     f = sorted(raw.glob("*.ndjson"))[0]
@@ -82,6 +82,9 @@ def test_scenes_missing_ego_frames_are_dropped_and_merge_keeps_scenes(tmp_path):
     merged = unihumotion.open(tmp_path / "merged").windows("trajnetpp", "train", "trajnetpp", scenes=True)
     assert merged.index.equals(ws.index)
     assert validate(tmp_path / "merged").ok
+    reformat_output(tmp_path / "merged", tmp_path / "h5", "hdf5")
+    h5 = unihumotion.open(tmp_path / "h5").windows("trajnetpp", "train", "trajnetpp", scenes=True)
+    assert h5.index.equals(ws.index) and validate(tmp_path / "h5").ok
 
 
 def test_bad_scene_records_name_the_line(tmp_path):

@@ -482,7 +482,7 @@ def reformat_output(out: str | Path, dest: str | Path, fmt: str) -> Manifest:
                         writer.write(dense_to_table([d]))
                 for rel, rows in writer.close():
                     new.shards.append(ShardEntry(rel, rows, sha256_file(stage / rel), fmt, "tracks", name, sp))
-            for s in manifest.shards_of("windows", name):
+            for s in manifest.shards_of("windows", name) + manifest.shards_of("scenes", name):
                 (stage / s.path).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(out / s.path, stage / s.path)
                 new.shards.append(s)
