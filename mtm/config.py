@@ -42,6 +42,7 @@ class ModelConfig:
     pose_pred_seconds: float = 1.0  # pose predicted over the first N s of the future, 0 = whole horizon
     pixel_scale: float = 0.01  # 2D boxes and 2D pose (pixels) are multiplied by this
     cv_anchor: bool = False  # trajectory modes are offsets from the ego's constant-velocity extrapolation
+    anchor_time_scale: bool = False  # with cv_anchor: offsets = head output x seconds ahead (a mean-velocity correction)
     heading_frame: bool = False  # rotate each scene so the ego's last observed step points along +x (train and eval)
 
     def resolved(self) -> ModelConfig:

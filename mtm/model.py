@@ -267,6 +267,9 @@ class MultiTransmotion(nn.Module):
         traj_h[e_scene[q_traj], step] = s[e_scene[q_traj], e_pos[q_traj]]
         traj = self.traj_head(traj_h).view(B, Tp, cfg.k_modes, 2)  # (B, Tp, K, 2)
         if cfg.cv_anchor:  # the modes are offsets from the constant-velocity extrapolation of the ego
+            if cfg.anchor_time_scale:  # ... that grow with the horizon: the head predicts m/s, not m
+                ahead = torch.arange(1, Tp + 1, device=traj.device, dtype=traj.dtype) / b.fps  # (Tp,) seconds
+                traj = traj * ahead[None, :, None, None]
             traj = traj + constant_velocity(b)[:, :, None, :]
         scores = self.score_head(traj_h.mean(1))  # (B, K)
         out = {"traj": traj, "scores": scores}
