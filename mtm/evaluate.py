@@ -59,20 +59,21 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
         if acc is None:
             acc = MetricAccumulator(b.fps, b.pred_frames, b.pose_pred_frames, horizons, mpjpe_ms,
                                     LED_UNITS if nba_units else 1.0)
-            cv_acc = MetricAccumulator(b.fps, b.pred_frames, 0, horizons, (), LED_UNITS if nba_units else 1.0)
+            if paired_cv:
+                cv_acc = MetricAccumulator(b.fps, b.pred_frames, 0, horizons, (), LED_UNITS if nba_units else 1.0)
         out = model(b, inputs=inputs)
         pose = out.get("pose")
         pose_ok = (b.y_pose_valid & out["pose_valid"]) if pose is not None else None
         acc.update(out["traj"], out["scores"], b.y_traj, b.y_traj_valid, pose, b.y_pose, pose_ok,
                    groups=None if tags is None else tags[idx])
-        if paired_cv:
+        if cv_acc is not None:
             cv = constant_velocity(b)[:, :, None]
             cv_acc.update(cv, torch.zeros(b.size, 1, device=cv.device), b.y_traj, b.y_traj_valid)
             has = b.y_traj_valid.any(1).cpu().numpy()
             agents += [f"{s}/{e}" for s, e, h in zip(b.meta["sequence"], b.meta["ego"], has) if h]
     model.train(was)
     res = acc.result() if acc is not None else {"samples": 0}
-    if paired_cv and acc is not None:
+    if cv_acc is not None:
         res["vs_cv"] = paired_comparison(acc, cv_acc, np.asarray(agents, dtype=object))
     res.update({"dataset": src.dataset, "split": src.split, "setting": src.setting,
                 "units": "LED (feet x 28/94)" if nba_units else "m", "windows": "scenes" if src.scenes else "all"})

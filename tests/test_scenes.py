@@ -75,12 +75,15 @@ def test_scenes_missing_ego_frames_are_dropped_and_merge_reformat_keep_scenes(tm
     n_recs = sum(len(_scene_records(p)) for p in raw.glob("*.ndjson"))
     ids = set(zip(ws.index["sequence"].to_pylist(), ws.index["scene_id"].to_pylist()))
     assert (f.stem, first["id"]) not in ids and len(ws) < n_recs
+    assert unihumotion.open(whole).manifest.datasets["trajnetpp"].info["source_scenes_left_out"] == n_recs - len(ws)
     assert validate(whole).ok
     for i in range(2):
         convert_dataset("trajnetpp", raw, tmp_path / f"part{i}", num_shards=2, shard_index=i, max_gap=0)
     merge_outputs([tmp_path / "part0", tmp_path / "part1"], tmp_path / "merged")
     merged = unihumotion.open(tmp_path / "merged").windows("trajnetpp", "train", "trajnetpp", scenes=True)
     assert merged.index.equals(ws.index)
+    info = unihumotion.open(tmp_path / "merged").manifest.datasets["trajnetpp"].info
+    assert info["source_scenes_left_out"] == n_recs - len(ws)
     assert validate(tmp_path / "merged").ok
     reformat_output(tmp_path / "merged", tmp_path / "h5", "hdf5")
     h5 = unihumotion.open(tmp_path / "h5").windows("trajnetpp", "train", "trajnetpp", scenes=True)

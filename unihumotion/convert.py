@@ -141,13 +141,14 @@ class _Job:
     stride: int
 
 
-def _process(conv: Converter, ref: SequenceRef, job: _Job) -> tuple[pa.Table, list[pa.Table], list[pa.Table], float]:
-    """Read one sequence, resample it, and index its windows (and the source's own scenes) for every frame setting."""
+def _process(conv: Converter, ref: SequenceRef, job: _Job) -> tuple[pa.Table, list[pa.Table], list, float]:
+    """Read one sequence, resample it, and index its windows for every frame setting, plus the source's own
+    scenes as (table, number left out) per setting when it defines any."""
     seq = conv.read(ref)
     table = sequence_table(seq, job.target_fps, job.max_gap)
     light = table.select(["dataset", "split", "sequence", "agent", "frame", "traj"])
     windows = [window_table(light, fs, job.target_fps, job.stride) for fs in job.settings]
-    scenes = [scene_table(seq.scenes, seq.name, light, fs, job.target_fps, seq.source_fps)[0]
+    scenes = [scene_table(seq.scenes, seq.name, light, fs, job.target_fps, seq.source_fps)
               for fs in job.settings] if seq.scenes else []
     return table, windows, scenes, float(seq.source_fps)
 
@@ -250,6 +251,7 @@ def convert_dataset(
         writers: dict[str, TrackShardWriter] = {}
         windows: dict[tuple[str, str], list[pa.Table]] = {}
         scenes: dict[tuple[str, str], list[pa.Table]] = {}
+        scenes_left_out = 0  # source scenes whose ego lacks a trajectory on some frame (e.g. cut by --max-gap)
         counts = {"sequences": {}, "agents": {}, "frames": {}}
         source_rates: set[float] = set()
         bar = _progress(progress, len(refs), f"converting {dataset}")
@@ -269,9 +271,10 @@ def convert_dataset(
                 counts["frames"][sp] = counts["frames"].get(sp, 0) + table.num_rows
                 for fs, w in zip(frame_settings, seq_windows):
                     windows.setdefault((sp, fs.name), []).append(w)
-                for fs, sc in zip(frame_settings, seq_scenes):
+                for fs, (sc, left_out) in zip(frame_settings, seq_scenes):
                     if sc.num_rows:
                         scenes.setdefault((sp, fs.name), []).append(sc)
+                    scenes_left_out += left_out
         finally:
             bar.finish()
             for w in writers.values():
@@ -299,7 +302,8 @@ def convert_dataset(
             stride=stride,
             max_gap=max_gap,
             options={k: str(v) if isinstance(v, Path) else v for k, v in sorted(options.items())},
-            info=conv.manifest_info() | _shard_info(num_shards, shard_index),
+            info=conv.manifest_info() | _shard_info(num_shards, shard_index)
+            | ({"source_scenes_left_out": scenes_left_out} if scenes_left_out else {}),
             synthetic=_is_synthetic(raw),
             format=fmt,
         )
@@ -423,6 +427,9 @@ def _merge_entry(into: DatasetEntry, other: DatasetEntry, where: Path) -> None:
             total[k] = total.get(k, 0) + v
         setattr(into, attr, total)
     into.synthetic = into.synthetic or other.synthetic
+    left_out = into.info.get("source_scenes_left_out", 0) + other.info.get("source_scenes_left_out", 0)
+    if left_out:
+        into.info["source_scenes_left_out"] = left_out
 
 
 class _NoBar:
