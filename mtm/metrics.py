@@ -11,6 +11,8 @@ from torch import Tensor
 
 LED_UNITS = (1 / 0.3048) * (28 / 94)  # metres -> LED's "metres" (feet x 28/94), NBA protocol
 DEFAULT_MPJPE_MS = (160, 400, 720, 1000)
+# min_fde picks its mode independently (LED); fde_of_min_ade is the FDE of the min-ADE mode (Trajnet++ Top-k)
+TRAJ_KEYS = ("ade", "fde", "min_ade", "min_fde", "fde_of_min_ade")
 
 
 def _nanmean(v: list[float]) -> float | None:
@@ -59,6 +61,7 @@ class MetricAccumulator:
             self._add(pre + "fde", last.gather(1, best[:, None])[:, 0])
             self._add(pre + "min_ade", ade_k.min(1).values)
             self._add(pre + "min_fde", last.min(1).values)
+            self._add(pre + "fde_of_min_ade", last.gather(1, ade_k.nan_to_num(float("inf")).argmin(1)[:, None])[:, 0])
         if pose is not None and y_pose is not None and pose_ok is not None and pose.shape[1] > 0:
             pe = torch.linalg.vector_norm(pose - y_pose, dim=-1).double() * 1000.0  # (B, Tpp, J) mm
             o = pose_ok.double()
@@ -69,15 +72,15 @@ class MetricAccumulator:
 
     def result(self) -> dict:
         r: dict = {"samples": int(len(self.vals.get("samples", []))), "k": self.k}
-        for key in ("ade", "fde", "min_ade", "min_fde"):
+        for key in TRAJ_KEYS:
             r[key] = _nanmean(self.vals.get(key, []))
         r["per_horizon"] = {f"{h:g}": {key: _nanmean(self.vals.get(f"{h:g}/{key}", []))
-                                       for key in ("ade", "fde", "min_ade", "min_fde")} for h in self.horizons}
+                                       for key in TRAJ_KEYS} for h in self.horizons}
         if self.groups:
             g = np.asarray(self.groups)
             r["by_group"] = {str(v): {"samples": int((g == v).sum())} | {
                 key: _nanmean(np.asarray(self.vals.get(key, []))[g == v].tolist())
-                for key in ("ade", "fde", "min_ade", "min_fde")} for v in np.unique(g)}
+                for key in TRAJ_KEYS} for v in np.unique(g)}
         if _nanmean(self.vals.get("mpjpe", [])) is not None:
             r["mpjpe"] = _nanmean(self.vals["mpjpe"])
             r["mpjpe_ms"] = {str(ms): _nanmean(self.vals.get(f"mpjpe/{ms}", [])) for ms in self.ms}

@@ -32,7 +32,9 @@ def test_metrics_hand_computed() -> None:
     r = acc.result()
     assert r["ade"] == pytest.approx(1.25) and r["fde"] == pytest.approx(0.5)
     assert r["min_ade"] == pytest.approx(0.5) and r["min_fde"] == pytest.approx(0.5)  # FDE chosen independently
-    assert r["per_horizon"]["1"] == pytest.approx({"ade": 2.0, "fde": 2.0, "min_ade": 0.0, "min_fde": 0.0})
+    assert r["fde_of_min_ade"] == pytest.approx(1.0)  # Trajnet++ Top-k: the FDE of the min-ADE mode (mode 0)
+    assert r["per_horizon"]["1"] == pytest.approx({"ade": 2.0, "fde": 2.0, "min_ade": 0.0, "min_fde": 0.0,
+                                                   "fde_of_min_ade": 0.0})
     assert r["samples"] == 1 and r["k"] == 2
     # pose: one frame at 160 ms (25 fps -> frame 3), error 10 mm on one of two valid joints
     acc = MetricAccumulator(fps=25.0, pred_frames=4, pose_pred_frames=4, mpjpe_ms=[160])
