@@ -137,7 +137,7 @@ class _Job:
 
     target_fps: Fraction
     max_gap: int
-    settings: tuple  # FrameSetting
+    settings: tuple[FrameSetting, ...]
     stride: int
 
 
@@ -169,7 +169,7 @@ def _process_in_worker(ref: SequenceRef) -> tuple[tuple | None, str | None]:
 
 
 def _results(conv: Converter, dataset: str, raw: Path, options: dict[str, Any], refs: list[SequenceRef],
-             job: _Job, workers: int) -> Iterator[tuple[pa.Table, list[pa.Table], float]]:
+             job: _Job, workers: int) -> Iterator[tuple[pa.Table, list[pa.Table], list, float]]:
     """Processed sequences in the order of ``refs`` (so the output does not depend on ``workers``)."""
     if workers <= 1:
         for ref in refs:

@@ -16,6 +16,7 @@ from .manifest import Manifest
 from .schema import exact_fps, get_schema
 from .shards import TRACKS_DIR, WINDOWS_DIR, read_track_shard, sha256_file
 from .tables import RowLookup, frame_times
+from .windows import ego_on_every_frame
 
 PHYSICS_ERROR_SHARE = 0.01
 """A physical check fails when more than this share of its measurements is implausible (else it warns)."""
@@ -50,6 +51,7 @@ def validate(out: str | Path, physics: bool = True, progress=None) -> Report:
             if f.is_file() and str(f.relative_to(out)) not in listed:
                 rep.warn(str(f.relative_to(out)), "file not listed in manifest.json")
     shards = manifest.shards
+    lookups: dict[tuple[str, str], RowLookup] = {}  # trajectory rows per (dataset, split), for the window checks
     for i, s in enumerate(shards):
         if progress:
             progress(i, len(shards))
@@ -65,7 +67,7 @@ def validate(out: str | Path, physics: bool = True, progress=None) -> Report:
             if s.kind == "tracks":
                 _check_tracks(rep, manifest, s, path, expected, physics)
             else:
-                _check_windows(rep, out, manifest, s, path)
+                _check_windows(rep, out, manifest, s, path, lookups)
         except UnihumotionError as err:
             rep.error(s.path, str(err))
         rep.checked[s.kind] = rep.checked.get(s.kind, 0) + 1
@@ -180,7 +182,8 @@ def _check_bones(rep: Report, s, pose3d, seq, agent, tolerance: float) -> None:
         (rep.error if bad > PHYSICS_ERROR_SHARE * total else rep.warn)(s.path, msg)
 
 
-def _check_windows(rep: Report, out: Path, manifest: Manifest, s, path: Path) -> None:
+def _check_windows(rep: Report, out: Path, manifest: Manifest, s, path: Path,
+                   lookups: dict[tuple[str, str], RowLookup]) -> None:
     schema = get_schema()
     table = pq.read_table(path)
     scenes = s.kind == "scenes"
@@ -203,16 +206,15 @@ def _check_windows(rep: Report, out: Path, manifest: Manifest, s, path: Path) ->
     entry = manifest.datasets[s.dataset]
     step = int(round(entry.target_fps / fs_raw["fps"]))
     length = fs_raw["obs_frames"] + fs_raw["pred_frames"]
-    tracks = pa.concat_tables([read_track_shard(out / t.path, ["sequence", "agent", "frame", "traj"])
-                               for t in manifest.shards_of("tracks", s.dataset, s.split)])
-    traj_ok = tracks["traj"].is_valid().to_numpy(zero_copy_only=False)
-    lookup = RowLookup(tracks["sequence"].to_numpy(zero_copy_only=False), tracks["agent"].to_numpy(),
-                       tracks["frame"].to_numpy(), traj_ok)
-    w_seq = table["sequence"].to_numpy(zero_copy_only=False)
-    ego, start = table["ego"].to_numpy(), table["start_frame"].to_numpy()
-    ok = np.ones(table.num_rows, dtype=bool)
-    for i in range(length):
-        ok &= lookup.contains(w_seq, ego, start + i * step)
+    key = (s.dataset, s.split)
+    if key not in lookups:  # one read of the tracks per split, whatever number of settings and scene tables
+        tracks = pa.concat_tables([read_track_shard(out / t.path, ["sequence", "agent", "frame", "traj"])
+                                   for t in manifest.shards_of("tracks", s.dataset, s.split)])
+        lookups[key] = RowLookup(tracks["sequence"].to_numpy(zero_copy_only=False), tracks["agent"].to_numpy(),
+                                 tracks["frame"].to_numpy(), tracks["traj"].is_valid().to_numpy(zero_copy_only=False))
+    lookup = lookups[key]
+    ok = ego_on_every_frame(lookup, table["sequence"].to_numpy(zero_copy_only=False), table["ego"].to_numpy(),
+                            table["start_frame"].to_numpy(), length, step)
     if not ok.all():
         k = int(np.flatnonzero(~ok)[0])
         rep.error(s.path, f"{int((~ok).sum())} {'scenes' if scenes else 'windows'} lack the ego trajectory on some "

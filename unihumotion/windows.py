@@ -66,20 +66,34 @@ def window_table(tracks: pa.Table, setting: FrameSetting, track_fps: Fraction, s
     ego = np.concatenate(out_ego)
     seq_idx = np.concatenate(out_seq)
     order = np.lexsort((start, ego, seq_idx))
-    n = len(order)
     return pa.Table.from_arrays(
-        [
-            pa.array([dataset] * n, pa.string()),
-            pa.array([split] * n, pa.string()),
-            pa.array(seq[seq_idx[order]].tolist(), pa.string()),
-            pa.array(ego[order]),
-            pa.array(start[order]),
-            pa.array(np.full(n, setting.obs_frames, dtype=np.int64)),
-            pa.array(np.full(n, setting.pred_frames, dtype=np.int64)),
-            pa.array(np.full(n, float(setting.fps))),
-        ],
-        schema=out_schema,
-    )
+        _window_columns(dataset, split, seq[seq_idx[order]].tolist(), ego[order], start[order], setting),
+        schema=out_schema)
+
+
+def _window_columns(dataset: str, split: str, sequences: list[str], ego: np.ndarray, start: np.ndarray,
+                    setting: FrameSetting) -> list[pa.Array]:
+    """The schema's window columns, in order, for windows (sequences[i], ego[i], start[i]) of one setting."""
+    n = len(ego)
+    return [
+        pa.array([dataset] * n, pa.string()),
+        pa.array([split] * n, pa.string()),
+        pa.array(sequences, pa.string()),
+        pa.array(ego, pa.int64()),
+        pa.array(start, pa.int64()),
+        pa.array(np.full(n, setting.obs_frames, dtype=np.int64)),
+        pa.array(np.full(n, setting.pred_frames, dtype=np.int64)),
+        pa.array(np.full(n, float(setting.fps))),
+    ]
+
+
+def ego_on_every_frame(lookup: RowLookup, sequence: np.ndarray, ego: np.ndarray, start: np.ndarray, length: int,
+                       step: int) -> np.ndarray:
+    """Whether each window's ego has a trajectory row (in ``lookup``) on all ``length`` frames ``start + i * step``."""
+    ok = np.ones(len(ego), dtype=bool)
+    for i in range(length):
+        ok &= lookup.contains(sequence, ego, start + i * step)
+    return ok
 
 
 def scene_table(scenes: list[SourceScene], sequence: str, tracks: pa.Table, setting: FrameSetting,
@@ -102,27 +116,12 @@ def scene_table(scenes: list[SourceScene], sequence: str, tracks: pa.Table, sett
     has = np.asarray(tracks.column("traj").is_valid().to_numpy(zero_copy_only=False), dtype=bool)
     lookup = RowLookup(tracks.column("sequence").to_numpy(zero_copy_only=False), tracks.column("agent").to_numpy(),
                        tracks.column("frame").to_numpy(), has)
-    names = np.full(len(fit), sequence, dtype=object)
-    ok = np.ones(len(fit), dtype=bool)
-    for i in range(length):
-        ok &= lookup.contains(names, ego, start + i * step)
+    ok = ego_on_every_frame(lookup, np.full(len(fit), sequence, dtype=object), ego, start, length, step)
     kept = [s for s, k in zip(fit, ok) if k]
-    n = len(kept)
     dataset, split = tracks.column("dataset")[0].as_py(), tracks.column("split")[0].as_py()
-    table = pa.Table.from_arrays(
-        [
-            pa.array([dataset] * n, pa.string()),
-            pa.array([split] * n, pa.string()),
-            pa.array([sequence] * n, pa.string()),
-            pa.array(ego[ok]),
-            pa.array(start[ok]),
-            pa.array(np.full(n, setting.obs_frames, dtype=np.int64)),
-            pa.array(np.full(n, setting.pred_frames, dtype=np.int64)),
-            pa.array(np.full(n, float(setting.fps))),
-            pa.array([s.scene_id for s in kept], pa.int64()),
-            pa.array([s.tag for s in kept], pa.int64()),
-            pa.array([",".join(map(str, s.sub_tags)) for s in kept], pa.string()),
-        ],
-        schema=out_schema,
-    )
-    return table, int((~ok).sum())
+    columns = _window_columns(dataset, split, [sequence] * len(kept), ego[ok], start[ok], setting) + [
+        pa.array([s.scene_id for s in kept], pa.int64()),
+        pa.array([s.tag for s in kept], pa.int64()),
+        pa.array([",".join(map(str, s.sub_tags)) for s in kept], pa.string()),
+    ]
+    return pa.Table.from_arrays(columns, schema=out_schema), int((~ok).sum())
