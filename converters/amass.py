@@ -48,7 +48,7 @@ from unihumotion import kinematics as K
 from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.joints import to_unified
 from unihumotion.safe_pickle import load_npz_member
-from unihumotion.schema import exact_fps
+from unihumotion.schema import exact_fps, limits
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.synthetic_body import smpl_like_skeleton
 
@@ -81,8 +81,8 @@ def _has_poses(path: Path) -> bool:
 def _load_npz(path: Path) -> dict[str, Any]:
     """All entries of a motion npz; object entries through the restricted unpickler."""
     out: dict[str, Any] = {}
-    try:
-        with np.load(path, allow_pickle=False) as f:
+    try:  # our own handle: numpy leaves its own open when the zip is broken
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as f:
             keys = list(f.files)
             for k in keys:
                 try:
@@ -124,9 +124,14 @@ def read_fps(data: dict[str, Any], path: Path) -> Any:
             if v.size != 1 or not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)):
                 raise FormatError(f"{key} must be one number, got {v.dtype} {v.shape}", path)
             try:
-                return exact_fps(float(v.reshape(-1)[0]), key)
+                fps = exact_fps(float(v.reshape(-1)[0]), key)
             except UnihumotionError as err:
                 raise FormatError(err.message, path) from None
+            lim = limits()
+            if not lim.min_source_fps <= fps <= lim.max_source_fps:
+                raise FormatError(f"{key} {float(fps):g} is outside {lim.min_source_fps:g}..{lim.max_source_fps:g} "
+                                  "(the schema's limit)", path)
+            return fps
     raise FormatError("no frame rate: neither mocap_framerate nor mocap_frame_rate", path)
 
 
@@ -222,7 +227,7 @@ class AmassConverter(Converter):
             raise FormatError(f"trans must be ({poses.shape[0]}, 3) like poses, got {trans.shape}", path)
         _check_finite(poses, "poses", path)
         _check_finite(trans, "trans", path)
-        for key, arr, limit in (("poses", poses, 1e3), ("trans", trans, 1e5)):
+        for key, arr, limit in (("poses", poses, 1e3), ("trans", trans, limits().max_abs_metres)):
             big = np.abs(arr) > limit
             if np.any(big):
                 raise FormatError(f"{key} value out of range (|x| > {limit:g})", path,
@@ -231,7 +236,9 @@ class AmassConverter(Converter):
         betas = None
         if "betas" in data:
             betas = _numeric(data["betas"], "betas", path, 1)
-            _check_finite(betas, "betas", path)
+            bad = np.flatnonzero(~(np.abs(betas) <= 1e3))
+            if len(bad):  # shape coefficients are a few units: anything else would overflow the body model
+                raise FormatError("betas must be finite and within +-1000", path, f"betas[{int(bad[0])}]")
         gender = data.get("gender")
         if isinstance(gender, np.ndarray) and gender.size == 1:
             gender = gender.reshape(-1)[0]

@@ -8,7 +8,9 @@ machines) is done by the core in :mod:`unihumotion.convert`, the same way for ev
 
 from __future__ import annotations
 
+import functools
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -57,6 +59,14 @@ class Converter(ABC):
     """Unit of the raw coordinates (recorded in the manifest)."""
     options: ClassVar[tuple[ConverterOption, ...]] = ()
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """Every subclass's :meth:`read` names its raw file: an error raised without a file gets ``ref.path``,
+        and the Sequence returned records it as ``source`` (for the checks made after reading)."""
+        super().__init_subclass__(**kwargs)
+        read = cls.__dict__.get("read")
+        if read is not None and not getattr(read, "_names_source", False):
+            cls.read = _naming_source(read)  # type: ignore[method-assign]
+
     def __init__(self, raw: str | Path, **options: Any):
         self.raw = Path(raw)
         if not self.raw.exists():
@@ -93,3 +103,23 @@ class Converter(ABC):
     def manifest_info(self) -> dict[str, Any]:
         """Extra facts for the manifest's dataset entry (source unit, layout variant, ...)."""
         return {"source_unit": self.source_unit}
+
+
+def _naming_source(read: Callable[[Converter, SequenceRef], Sequence]) -> Callable[[Converter, SequenceRef], Sequence]:
+    """Wrap a converter's ``read`` so that its errors and its Sequence name the raw file ``ref.path``."""
+
+    @functools.wraps(read)
+    def wrapper(self: Converter, ref: SequenceRef) -> Sequence:
+        try:
+            seq = read(self, ref)
+        except UnihumotionError as err:
+            if err.path is None:  # e.g. a limit checked where raw values become a Sequence
+                err.path = str(ref.path)
+                err.args = (str(err),)
+            raise
+        if isinstance(seq, Sequence) and seq.source is None:
+            seq.source = str(ref.path)
+        return seq
+
+    wrapper._names_source = True  # type: ignore[attr-defined]
+    return wrapper

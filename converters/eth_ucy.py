@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from unihumotion.errors import FormatError
-from unihumotion.rawio import numbered_lines
-from unihumotion.schema import exact_fps
+from unihumotion.rawio import beyond, numbered_lines
+from unihumotion.schema import exact_fps, limits
 from unihumotion.sequence import Sequence, tracks_from_points
 from unihumotion.synthetic import walking_crowd
 
@@ -77,10 +77,20 @@ RAW/
         table, lines = _read_numeric(path, 8 if obsmat else 4)
         frame_f, ped_f = table[:, 0], table[:, 1]
         xy = table[:, [2, 4]] if obsmat else table[:, [2, 3]]
-        for col, what in ((frame_f, "frame"), (ped_f, "pedestrian id")):
+        lim = limits()
+        for col, what, lo, hi in ((frame_f, "frame", 0, lim.max_frame),
+                                  (ped_f, "pedestrian id", -lim.max_id, lim.max_id)):
             bad = np.flatnonzero(col != np.round(col))
             if len(bad):
                 raise FormatError(f"{what} {col[bad[0]]} is not an integer", path, int(lines[bad[0]]))
+            bad = np.flatnonzero((col < lo) | (col > hi))
+            if len(bad):
+                raise FormatError(f"{what} {col[bad[0]]:.0f} is outside {lo}..{hi} (the schema's limit)", path,
+                                  int(lines[bad[0]]))
+        bad = np.flatnonzero(beyond(table[:, 2:], lim.max_abs_metres))
+        if len(bad):
+            raise FormatError(f"a position or velocity is beyond +-{lim.max_abs_metres:g} m (the schema's limit)",
+                              path, int(lines[bad[0]]))
         frame, ped = frame_f.astype(np.int64), ped_f.astype(np.int64)
         if obsmat:
             # frames are video frames annotated every `step` (with occasional phase shifts in seq_eth): keep
@@ -105,7 +115,11 @@ RAW/
 
     @classmethod
     def synthesize(cls, raw: Path, *, seed: int = 0, size: int = 1, frames: int = 600, agents: int = 24) -> None:
-        """``size`` SGAN-layout txt files at 2.5 fps (frame step 10), plus one ETH obsmat at step 6."""
+        """``size`` SGAN-layout txt files at 2.5 fps (frame step 10), plus one ETH obsmat at step 6.
+
+        Every obsmat column carries its own values, so a reader that takes the wrong column is seen: pos_z is a
+        head height of about 1.7 m that sways (unused by the converter, never equal or proportional to pos_y)
+        and v_x, v_z, v_y are the finite-difference velocities of pos_x, pos_z, pos_y."""
         raw.mkdir(parents=True, exist_ok=True)
         for i in range(size):
             tracks = walking_crowd(seed * 1000 + 500 + i, frames, 2.5, num_agents=agents)
@@ -115,10 +129,16 @@ RAW/
         tracks = walking_crowd(seed * 1000 + 999, frames, 2.5, num_agents=agents)
         seq = raw / "ewap_dataset" / "seq_synth"
         seq.mkdir(parents=True, exist_ok=True)
-        recs = sorted((int(f) * 6, tr.agent, x, y) for tr in tracks for f, (x, y) in zip(tr.frames, tr.xy))
+        recs = []
+        for tr in tracks:
+            t = tr.frames / 2.5  # seconds
+            z = 1.65 + 0.01 * (tr.agent % 7) + 0.03 * np.sin(2 * np.pi * 1.8 * t + tr.agent)
+            pos = np.column_stack([tr.xy[:, 0], z, tr.xy[:, 1]])  # obsmat order: pos_x, pos_z, pos_y
+            vel = np.gradient(pos, t, axis=0)  # v_x, v_z, v_y in m/s
+            recs += [(int(f) * 6, tr.agent, *p, *v) for f, p, v in zip(tr.frames, pos, vel)]
+        recs.sort()
         (seq / "obsmat.txt").write_text("".join(
-            f"   {f:.7e}   {p:.7e}   {x:.7e}   {0.0:.7e}   {y:.7e}   {0.0:.7e}   {0.0:.7e}   {0.0:.7e}\n"
-            for f, p, x, y in recs))
+            f"   {f:.7e}   {p:.7e}" + "".join(f"   {v:.7e}" for v in values) + "\n" for f, p, *values in recs))
 
 
 def _read_numeric(path: Path, columns: int) -> tuple[np.ndarray, np.ndarray]:

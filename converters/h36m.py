@@ -17,6 +17,12 @@ vertical shift putting the lowest foot joint of the first frame at z = 0 (the fi
 first frame's pelvis is at the ground origin. The integrated root drifts slowly (about 1 m vertically over the
 70 s of S1 walking_1); bone lengths are exact.
 
+With ``--local`` (the HRI protocol's variant, expmap layout only) columns 0-5 (global translation and rotation)
+are zeroed before the forward kinematics, as HRI's ``h36motion3d.py`` does: every frame has the pelvis at the
+origin and the root frame fixed (body frame y-up rotated to z-up as above, facing -y, no vertical shift), so the
+trajectory stays at (0, 0) and root-relative errors are the protocol's local errors. The default keeps the
+world-coordinate conversion.
+
 (b) CDF: variable ``Pose`` (1, T, 96) = (T, 32, 3) mm in the capture world, already z-up: only mm -> m.
 
 (c) VideoPose3D ``data_3d_h36m.npz``: ``positions_3d`` is a pickled dict ``{subject: {action: (T, 32, 3)}}`` in
@@ -39,12 +45,13 @@ from typing import Any
 
 import numpy as np
 
-from converters.base import Converter, SequenceRef
+from converters.base import Converter, ConverterOption, SequenceRef
 from unihumotion import kinematics as K
 from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.joints import to_unified
 from unihumotion.rawio import read_text
 from unihumotion.safe_pickle import load_npz_member
+from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
 
 SPLITS: dict[str, str] = {"S1": "train", "S6": "train", "S7": "train", "S8": "train", "S9": "train",
@@ -69,7 +76,7 @@ def is_discarded(subject: str, action: str) -> bool:
 def parse_expmap(path: Path) -> np.ndarray:
     """Read an expmap txt into ``(T, 99)`` float64; any defect raises FormatError with the 1-based line."""
     text = read_text(path, "ascii")
-    lines = text.splitlines()
+    lines = text.split("\n")  # not splitlines(): \x0b, \x0c or \x1c would shift every line number after them
     while lines and not lines[-1].strip():
         lines.pop()
     if not lines:
@@ -104,6 +111,14 @@ def expmap_to_world(channels: np.ndarray) -> np.ndarray:
     return joints
 
 
+def expmap_to_local(channels: np.ndarray) -> np.ndarray:
+    """Expmap channels ``(T, 99)`` -> 32 root-relative joints ``(T, 32, 3)`` in metres, z-up, with the global
+    translation and rotation (columns 0-5) zeroed as the HRI protocol does: the pelvis stays at the origin."""
+    ch = np.array(channels, dtype=np.float64)
+    ch[:, 0:6] = 0.0
+    return K.y_up_to_z_up(K.h36m_expmap_fk(ch, integrate_root=False) / 1000.0)
+
+
 def _check_positions(arr: Any, where: str | Path, line: str | None = None, scale: float = 1.0) -> np.ndarray:
     if not isinstance(arr, np.ndarray) or not (np.issubdtype(arr.dtype, np.floating)
                                                or np.issubdtype(arr.dtype, np.integer)) or arr.dtype == np.bool_:
@@ -119,6 +134,11 @@ def _check_positions(arr: Any, where: str | Path, line: str | None = None, scale
     bad = ~np.isfinite(arr)
     if np.any(bad):
         raise FormatError("NaN or infinite position", where, f"frame {int(np.argwhere(bad)[0][0])}")
+    big = limits().max_abs_metres
+    bad = np.abs(arr) > big
+    if np.any(bad):
+        raise FormatError(f"position beyond +-{big:g} m (the schema's limit)", where,
+                          f"frame {int(np.argwhere(bad)[0][0])}")
     return arr
 
 
@@ -155,7 +175,11 @@ class H36mConverter(Converter):
                   "or RAW/S<n>/<action>_<k>.txt                              (motion-prediction expmap, 99 floats/line)\n"
                   "S1,S6,S7,S8,S9 train; S11 val; S5 test")
     source_unit = "mm"
-    options = ()
+    options = (
+        ConverterOption("local", "flag", False,
+                        "HRI variant (expmap files only): zero the global rotation and translation (root-relative "
+                        "joints, pelvis at the origin)"),
+    )
 
     def __init__(self, raw: str | Path, **options: Any):
         super().__init__(raw, **options)
@@ -203,10 +227,14 @@ class H36mConverter(Converter):
         info = super().manifest_info()
         if self._variant:
             info["layout"] = self._variant
+        info["local"] = bool(self.opts["local"])
         return info
 
     def read(self, ref: SequenceRef) -> Sequence:
         path = Path(ref.path)
+        if self.opts["local"] and ref.key != "expmap":
+            raise UnihumotionError("--local needs the expmap layout (S<n>/<action>_<k>.txt): positions alone do not "
+                                   "give the global rotation to remove", path)
         if path.suffix == ".cdf":
             joints, variant = read_cdf(path), "cdf"
         elif path.suffix == ".npz":
@@ -219,10 +247,13 @@ class H36mConverter(Converter):
                 raise FormatError(f"positions_3d has no {subject}/{action}", path) from None
             joints, variant = _check_positions(arr, path, f"{subject}/{action}"), "videopose3d"
         else:
-            joints, variant = expmap_to_world(parse_expmap(path)), "expmap"
+            channels = parse_expmap(path)
+            joints = expmap_to_local(channels) if self.opts["local"] else expmap_to_world(channels)
+            variant = "expmap"
         mods = K.body_modalities(to_unified(joints, "h36m"))
         agent = AgentTrack(agent=0, agent_type="person", frames=np.arange(len(joints)), data=mods)
-        meta = {"subject": ref.name.split("/")[0], "action": ref.name.split("/", 1)[1], "layout": variant}
+        meta = {"subject": ref.name.split("/")[0], "action": ref.name.split("/", 1)[1], "layout": variant,
+                "local": bool(self.opts["local"])}
         return Sequence(dataset=self.name, split=ref.split, name=ref.name, source_fps=FPS, agents=[agent], meta=meta)
 
     # -----------------------------------------------------------------------------------------------------------
@@ -240,12 +271,28 @@ class H36mConverter(Converter):
             n = int(rng.integers(220, 300)) if frames is None else frames
             channels = synthetic_expmap(n, rng)
             k = i // len(subjects) + 1
-            lines = [",".join(f"{v:.7f}" for v in row) for row in channels]
-            (folder / f"walking_{k}.txt").write_text("\n".join(lines) + "\n", encoding="ascii")
+            write_expmap(folder / f"walking_{k}.txt", channels)
+
+
+def write_expmap(path: Path, channels: np.ndarray) -> None:
+    """Write expmap channels ``(T, 99)`` as a motion-prediction txt file (7 decimals, comma separated)."""
+    lines = [",".join(f"{v:.7f}" for v in row) for row in channels]
+    Path(path).write_text("\n".join(lines) + "\n", encoding="ascii")
 
 
 def synthetic_expmap(n: int, rng: np.random.Generator) -> np.ndarray:
     """``(n, 99)`` expmap channels of a walk (root deltas in the root frame, as the distributed files)."""
+    return synthetic_walk(n, rng)[0]
+
+
+def synthetic_walk(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The expmap channels ``(n, 99)`` of a walk, and where its root goes: ``(n, 2)`` ground positions in the
+    unified world (metres, z up; the first frame at the origin), i.e. the ``traj`` the converter must give.
+
+    The root path is built in the skeleton's y-up frame, whose ground plane is (x, z); the documented rotation
+    ``(x, y, z) -> (x, -z, y)`` puts it at ``(x, -z)`` on the world ground. The second array is computed here
+    from the path itself, not through the converter's code, so tests can hold the converter to it.
+    """
     g = K.walking_gait(n, FPS, rng)
     rx, rz, ry = (lambda a: K.rotation_about("x", a)), (lambda a: K.rotation_about("z", a)), \
         (lambda a: K.rotation_about("y", a))
@@ -280,4 +327,4 @@ def synthetic_expmap(n: int, rng: np.random.Generator) -> np.ndarray:
         channels[t, 0:3] = prev_g.T @ (path[t] - prev_p)
         channels[t, 3:6] = K.matrix_to_axis_angle(glob[t].T @ prev_g)
         prev_g, prev_p = glob[t], path[t]
-    return channels
+    return channels, np.column_stack([path[:, 0], -path[:, 2]]) / 1000.0

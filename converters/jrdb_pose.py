@@ -51,6 +51,7 @@ import numpy as np
 from unihumotion.errors import FormatError
 from unihumotion.joints import from_unified, to_unified
 from unihumotion.rawio import check_unique, load_json, read_text
+from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.synthetic_body import walk_path, walking_skeleton
 
@@ -67,11 +68,16 @@ _IGNORED = {SYNTH_MARKER}
 _LABEL = re.compile(r"^pedestrian:(-?\d+)$")
 _FRAME = re.compile(r"^(\d+)\.(pcd|jpg|png)$")
 _CSV_COLUMNS = ("frame", "ped", "x", "y", "h", "w", "l", "rot_z", "bb_left", "bb_top", "bb_width", "bb_height")
-_BIG = 1e7
 
 
-def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and abs(v) < _BIG
+def _num(v: Any, limit: float) -> bool:
+    """A JSON number (not a bool) that is finite and within ``+-limit`` (the schema's limit of its unit)."""
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        return False
+    try:
+        return abs(float(v)) <= limit
+    except OverflowError:  # an integer too large for a float
+        return False
 
 
 def _int(v: Any) -> int | None:
@@ -146,6 +152,7 @@ class JrdbPoseConverter(Converter):
                 raise FormatError(f"expected {NUM_KP} keypoints in categories[0], got {len(cats[0]['keypoints'])}",
                                   path)
         per: dict[int, dict[int, dict[str, np.ndarray]]] = {}
+        lim = limits()
         for i, ann in enumerate(doc["annotations"]):
             where = f"annotations[{i}]"
             if not isinstance(ann, dict):
@@ -154,11 +161,13 @@ class JrdbPoseConverter(Converter):
                 if key not in ann:
                     raise FormatError(f"missing key {key!r}", path, where)
             track, image = _int(ann["track_id"]), _int(ann["image_id"])
-            if track is None or image is None or image < 1:
-                raise FormatError("track_id must be an integer and image_id an integer >= 1", path, where)
+            if track is None or image is None or not 1 <= image <= lim.max_frame + 1:
+                raise FormatError(f"track_id must be an integer and image_id an integer in 1..{lim.max_frame + 1}",
+                                  path, where)
             kp = ann["keypoints"]
-            if not isinstance(kp, list) or len(kp) != 3 * NUM_KP or not all(_num(v) for v in kp):
-                raise FormatError(f"keypoints must be {3 * NUM_KP} finite numbers", path, where)
+            if not isinstance(kp, list) or len(kp) != 3 * NUM_KP or not all(_num(v, lim.max_abs_pixels) for v in kp):
+                raise FormatError(f"keypoints must be {3 * NUM_KP} finite numbers within +-{lim.max_abs_pixels:g} px",
+                                  path, where)
             k = np.asarray(kp, dtype=np.float64).reshape(NUM_KP, 3)
             if not np.all(np.isin(k[:, 2], (0, 1, 2))):
                 raise FormatError("keypoint visibility v must be 0, 1 or 2", path, where)
@@ -198,33 +207,44 @@ class JrdbPoseConverter(Converter):
     @staticmethod
     def _read_box_labels(path: Path, per: dict[int, dict[int, dict[str, np.ndarray]]], kind: str) -> None:
         doc = load_json(path)
+        lim = limits()
         if not isinstance(doc, dict) or not isinstance(doc.get("labels"), dict):
             raise FormatError("expected {\"labels\": {\"<frame file>\": [...]}}", path)
         for fname, items in doc["labels"].items():
             m = _FRAME.match(str(fname))
             if not m:
                 raise FormatError(f"label key {fname!r} is not a frame file name like 000000.pcd", path, fname)
-            frame = int(m.group(1))
+            frame = int(m.group(1)) if len(m.group(1)) <= 18 else -1
+            if not 0 <= frame <= lim.max_frame:
+                raise FormatError(f"frame number of {fname!r} is beyond {lim.max_frame} (the schema's limit)", path,
+                                  fname)
             if not isinstance(items, list):
                 raise FormatError("the labels of a frame must be a list", path, fname)
             for i, item in enumerate(items):
                 where = f"{fname}[{i}]"
                 if not isinstance(item, dict) or "label_id" not in item or "box" not in item:
                     raise FormatError("a label needs 'label_id' and 'box'", path, where)
-                lm = _LABEL.match(str(item["label_id"]))
+                if not isinstance(item["label_id"], str):
+                    raise FormatError(f"label_id must be a string like 'pedestrian:3', got {item['label_id']!r}",
+                                      path, where)
+                lm = _LABEL.match(item["label_id"])
                 if not lm:
                     continue  # another class
-                track = int(lm.group(1))
+                track = int(lm.group(1)) if len(lm.group(1)) <= 18 else lim.max_id + 1
+                if abs(track) > lim.max_id:
+                    raise FormatError(f"pedestrian id beyond +-{lim.max_id} (the schema's limit)", path, where)
                 box = item["box"]
                 if kind == "3d":
                     keys = ("cx", "cy", "cz", "l", "w", "h", "rot_z")
-                    if not isinstance(box, dict) or not all(_num(box.get(k)) for k in keys):
-                        raise FormatError(f"a 3D box needs finite {', '.join(keys)}", path, where)
+                    if not isinstance(box, dict) or not all(_num(box.get(k), lim.max_abs_metres) for k in keys):
+                        raise FormatError(f"a 3D box needs finite {', '.join(keys)} within "
+                                          f"+-{lim.max_abs_metres:g} m", path, where)
                     values = np.array([box[k] for k in keys], dtype=np.float64)
                     row = {"bbox3d": values, "traj": values[:2]}
                 else:
-                    if not isinstance(box, list) or len(box) != 4 or not all(_num(v) for v in box):
-                        raise FormatError("a 2D box must be [left, top, width, height]", path, where)
+                    if not isinstance(box, list) or len(box) != 4 or not all(_num(v, lim.max_abs_pixels) for v in box):
+                        raise FormatError(f"a 2D box must be [left, top, width, height], finite numbers within "
+                                          f"+-{lim.max_abs_pixels:g} px", path, where)
                     row = {"bbox2d": np.array(box, dtype=np.float64)}
                 slot = per.setdefault(track, {}).setdefault(frame, {})
                 if any(k in slot for k in row):
@@ -238,14 +258,20 @@ class JrdbPoseConverter(Converter):
         if ground is not None and not (isinstance(ground, (int, float)) and math.isfinite(ground)):
             raise FormatError(f"--csv-ground-z must be a finite number, got {ground!r}", path)
         per: dict[int, dict[int, dict[str, np.ndarray]]] = {}
+        reader = csv.reader(io.StringIO(text))
+        records: list[tuple[int, list[str]]] = []
         try:
-            reader = list(csv.reader(io.StringIO(text)))
+            for row in reader:
+                records.append((reader.line_num, row))  # the line a record ends on (a csv record may span lines)
         except csv.Error as err:
-            raise FormatError(f"invalid csv: {err}", path) from None
-        for lineno, row in enumerate(reader, start=1):
+            raise FormatError(f"invalid csv: {err}", path, reader.line_num) from None
+        lim = limits()
+        # largest magnitude of each column: frame, ped, x, y, h, w, l, rot_z (m, rad), bb_* (px)
+        bounds = [lim.max_frame, lim.max_id] + [lim.max_abs_metres] * 6 + [lim.max_abs_pixels] * 4
+        for k, (lineno, row) in enumerate(records):
             if not row or all(not c.strip() for c in row):
                 continue
-            if lineno == 1 and row[0].strip().lower() == "frame":
+            if k == 0 and row[0].strip().lower() == "frame":
                 continue
             if len(row) != len(_CSV_COLUMNS):
                 raise FormatError(f"expected {len(_CSV_COLUMNS)} columns ({', '.join(_CSV_COLUMNS)}), got {len(row)}",
@@ -254,8 +280,10 @@ class JrdbPoseConverter(Converter):
                 v = [float(c) for c in row]
             except ValueError:
                 raise FormatError("expected numbers", path, lineno) from None
-            if not all(math.isfinite(x) and abs(x) < _BIG for x in v):
-                raise FormatError("non-finite value", path, lineno)
+            if not all(abs(x) <= b for x, b in zip(v, bounds)):
+                raise FormatError("non-finite value, or one beyond the schema's limits (frame within max_frame, "
+                                  "ped within max_id, metres within max_abs_metres, pixels within max_abs_pixels)",
+                                  path, lineno)
             frame, ped = v[0], v[1]
             if frame != int(frame) or ped != int(ped) or frame < 0:
                 raise FormatError("frame and ped must be integers (frame >= 0)", path, lineno)

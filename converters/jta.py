@@ -50,6 +50,7 @@ from unihumotion import kinematics as K
 from unihumotion.errors import FormatError
 from unihumotion.joints import convention, from_unified, to_unified
 from unihumotion.rawio import load_json
+from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.synthetic_body import walk_path, walking_skeleton
 
@@ -63,7 +64,6 @@ WIDTH, HEIGHT = 1920, 1080
 NUM_JOINTS = 22
 # world = CAM_TO_WORLD @ cam
 CAM_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-_BIG = 1e7  # no JTA coordinate, frame or id comes near this
 _NAME = re.compile(r"^seq_(\d+)\.json$")
 _J = {name: i for i, name in enumerate(convention("jta").joints)}
 
@@ -111,9 +111,14 @@ def _load_rows(path: Path) -> np.ndarray:
             rows = np.asarray(raw, dtype=np.float64)
         except OverflowError:
             rows = None
-    if rows is None or not np.all(np.isfinite(rows) & (np.abs(rows) < _BIG)):
+    if rows is None:  # an integer too large for a float
         bad = next(i for i, row in enumerate(raw) if not all(_finite(v) for v in row))
         raise FormatError("non-finite or absurdly large value", path, f"row {bad}")
+    bad = ~np.all(np.abs(rows) <= _column_limits(), axis=1)
+    if np.any(bad):
+        raise FormatError("non-finite or absurdly large value (frame up to the schema's max_frame + 1, person_id "
+                          "within max_id, pixels within max_abs_pixels, metres within max_abs_metres)",
+                          path, f"row {int(np.argmax(bad))}")
     ints = rows[:, [0, 1, 2, 8, 9]]
     wrong = np.any(ints != np.round(ints), axis=1)
     wrong |= (rows[:, 0] < 1) | (rows[:, 2] < 0) | (rows[:, 2] >= NUM_JOINTS)
@@ -127,16 +132,25 @@ def _load_rows(path: Path) -> np.ndarray:
 
 
 def _has_json_literals(path: Path) -> bool:
-    """True when the file holds true/false/null (never valid in a JTA matrix; numpy would take true as 1)."""
+    """True when the file holds a string, true, false or null (never valid in a JTA matrix; numpy would take
+    true as 1 and the string "12.5" as 12.5)."""
     text = path.read_bytes()
-    return b"true" in text or b"false" in text or b"null" in text
+    return b'"' in text or b"true" in text or b"false" in text or b"null" in text
 
 
 def _finite(v: Any) -> bool:
     try:
-        return math.isfinite(float(v)) and abs(float(v)) < _BIG
+        return math.isfinite(float(v))
     except (OverflowError, ValueError, TypeError):
         return False
+
+
+def _column_limits() -> np.ndarray:
+    """The largest magnitude of each of the 10 columns (frame, person_id, joint_type, x2D, y2D, x3D, y3D, z3D,
+    occluded, self_occluded), from the schema's limits (joint_type and the flags are checked exactly after)."""
+    lim = limits()
+    px, m, ids = lim.max_abs_pixels, lim.max_abs_metres, lim.max_id
+    return np.array([lim.max_frame + 1, ids, ids, px, px, m, m, m, ids, ids], dtype=np.float64)
 
 
 class JtaConverter(Converter):

@@ -44,6 +44,7 @@ import numpy as np
 
 from unihumotion.errors import FormatError
 from unihumotion.rawio import check_unique, load_json
+from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
 
 from .base import SYNTH_MARKER, Converter, ConverterOption, SequenceRef
@@ -206,6 +207,7 @@ class NbaConverter(Converter):
         epoch0: int | None = None
         per_agent: dict[int, dict[int, tuple[float, ...]]] = {}
         teams: dict[int, int] = {}
+        max_frame = limits().max_frame
         for ei, event in enumerate(game["events"]):
             for mi, moment in enumerate(event["moments"]):
                 where = f"events[{ei}].moments[{mi}]"
@@ -218,6 +220,9 @@ class NbaConverter(Converter):
                 frame = round((epoch - epoch0) / 40.0)
                 if frame < 0:
                     raise FormatError("moments of a quarter must not go back in time", path, where)
+                if frame > max_frame:
+                    raise FormatError(f"epoch_ms {epoch} is {frame:,} frames after the quarter's first moment, more "
+                                      f"than the schema's limit of {max_frame:,}", path, where)
                 if frame in taken:
                     continue
                 taken.add(frame)
@@ -364,14 +369,14 @@ def _parse_moment(moment: Any, path: Path, where: str) -> tuple[int, int, list[t
             raise FormatError("an entry must be [team_id, player_id, x, y, z]", path, f"{where}[5][{k}]")
         team, player = _int(e[0]), _int(e[1])
         coords = e[2:]
-        if team is None or player is None or not all(
-            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) and abs(c) <= _MAX_ABS_FT
-            for c in coords
+        if team is None or player is None or not all(  # the comparison is False for NaN, inf and huge integers
+            isinstance(c, (int, float)) and not isinstance(c, bool) and abs(c) <= _MAX_ABS_FT for c in coords
         ):
             raise FormatError("team_id / player_id must be integers and x, y, z finite numbers", path,
                               f"{where}[5][{k}]")
-        if player == 0 or abs(player) > 2**53:
-            raise FormatError(f"invalid player_id {player}", path, f"{where}[5][{k}]")
+        if player == 0 or abs(player) > limits().max_id or abs(team) > limits().max_id:
+            raise FormatError(f"invalid player_id {player} or team_id {team} (0, or beyond the schema's max_id)",
+                              path, f"{where}[5][{k}]")
         out.append((team, player, float(coords[0]), float(coords[1]), float(coords[2])))
     return quarter, epoch, out
 

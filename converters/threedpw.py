@@ -39,6 +39,7 @@ from unihumotion import kinematics as K
 from unihumotion.errors import FormatError
 from unihumotion.joints import to_unified
 from unihumotion.safe_pickle import safe_load
+from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.synthetic_body import smpl_like_skeleton
 
@@ -47,8 +48,10 @@ FPS = 30
 NUM_JOINTS = 24
 
 
-def _num(value: Any, what: str, path: Path, shape: tuple[int | None, ...], allow_bool: bool = False) -> np.ndarray:
-    """A numeric array of the given shape (None = any size) or FormatError."""
+def _num(value: Any, what: str, path: Path, shape: tuple[int | None, ...], allow_bool: bool = False,
+         limit: float | None = None, per_frame: bool = True) -> np.ndarray:
+    """A finite numeric array of the given shape (None = any size), within ``+-limit`` if given, or FormatError
+    (naming the frame, the first axis, when ``per_frame``)."""
     try:
         arr = np.asarray(value)
     except Exception:  # noqa: BLE001
@@ -64,7 +67,11 @@ def _num(value: Any, what: str, path: Path, shape: tuple[int | None, ...], allow
     arr = arr.astype(np.float64)
     bad = ~np.isfinite(arr)
     if np.any(bad):
-        raise FormatError(f"{what} holds NaN or infinite values", path, f"frame {int(np.argwhere(bad)[0][0])}")
+        raise FormatError(f"{what} holds NaN or infinite values", path,
+                          f"frame {int(np.argwhere(bad)[0][0])}" if per_frame else None)
+    if limit is not None and np.any(np.abs(arr) > limit):
+        raise FormatError(f"{what} holds a value beyond +-{limit:g} (the schema's limit)", path,
+                          f"frame {int(np.argwhere(np.abs(arr) > limit)[0][0])}" if per_frame else None)
     return arr
 
 
@@ -111,8 +118,9 @@ class ThreeDpwConverter(Converter):
         intr = d.get("cam_intrinsics")
         agents = []
         n_frames = None
+        lim = limits()
         for a, jp in enumerate(joints_l):
-            joints = _num(jp, f"jointPositions[{a}]", path, (None, 3 * NUM_JOINTS))
+            joints = _num(jp, f"jointPositions[{a}]", path, (None, 3 * NUM_JOINTS), limit=lim.max_abs_metres)
             n = len(joints)
             if n == 0:
                 raise FormatError(f"jointPositions[{a}] has no frames", path)
@@ -122,8 +130,8 @@ class ThreeDpwConverter(Converter):
             world_yup = joints.reshape(n, NUM_JOINTS, 3)
             data = K.body_modalities(to_unified(K.y_up_to_z_up(world_yup), "smpl"))
             if cams is not None and intr is not None:
-                ext = _num(cams, "cam_poses", path, (n, 4, 4))
-                k = _num(intr, "cam_intrinsics", path, (3, 3))
+                ext = _num(cams, "cam_poses", path, (n, 4, 4), limit=lim.max_abs_metres)
+                k = _num(intr, "cam_intrinsics", path, (3, 3), limit=lim.max_abs_pixels, per_frame=False)
                 valid = np.ones(n, dtype=bool)
                 if valid_l is not None:
                     if a >= len(valid_l):
@@ -137,13 +145,13 @@ class ThreeDpwConverter(Converter):
         if "poses2d" in d:  # optional: only checked, the projections above give pose2d in the unified joints
             p2 = _actor_list(d, "poses2d", path, required=False) or []
             for a, p in enumerate(p2):
-                _num(p, f"poses2d[{a}]", path, (n_frames, 3, 18))
+                _num(p, f"poses2d[{a}]", path, (n_frames, 3, 18), limit=lim.max_abs_pixels)
         meta: dict[str, Any] = {"source_file": f"sequenceFiles/{path.parent.name}/{path.name}"}
         seq_name = d.get("sequence")
         if isinstance(seq_name, (str, bytes)):
             meta["sequence"] = seq_name.decode("latin1") if isinstance(seq_name, bytes) else seq_name
         if "img_frame_ids" in d:
-            ids = _num(d["img_frame_ids"], "img_frame_ids", path, (n_frames,))
+            ids = _num(d["img_frame_ids"], "img_frame_ids", path, (n_frames,), limit=lim.max_frame)
             meta["img_frame_ids_first"] = int(ids[0])
         return Sequence(dataset=self.name, split=ref.split, name=ref.name, source_fps=FPS, agents=agents, meta=meta)
 

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from unihumotion.errors import FormatError
-from unihumotion.rawio import check_unique, numbered_lines
-from unihumotion.schema import exact_fps
+from unihumotion.errors import FormatError, UnihumotionError
+from unihumotion.rawio import check_int, check_unique, numbered_lines, parse_json
+from unihumotion.schema import exact_fps, limits
 from unihumotion.sequence import Sequence, SourceScene, tracks_from_points
 from unihumotion.synthetic import walking_crowd
 
@@ -45,18 +45,28 @@ def _scene_ids(s: dict, path: Path, lineno: int) -> tuple[int, int]:
     sid, p = s.get("id"), s.get("p")
     if not all(isinstance(v, int) and not isinstance(v, bool) for v in (sid, p)):
         raise FormatError("scene record needs integer id and p", path, lineno)
-    return sid, p
+    big = limits().max_id
+    return check_int(sid, path, lineno, "scene id", -big, big), check_int(p, path, lineno, "scene p", -big, big)
 
 
 def _scene_tag(s: dict, path: Path, lineno: int) -> tuple[int, tuple[int, ...]]:
     """``tag`` is [main type, [sub types]] (trajnetplusplustools), a bare main type, or absent (0)."""
-    tag = s.get("tag", 0)
+    tag, big = s.get("tag", 0), limits().max_id
     if isinstance(tag, int) and not isinstance(tag, bool):
-        return tag, ()
+        return check_int(tag, path, lineno, "scene tag", -big, big), ()
     if (isinstance(tag, list) and len(tag) == 2 and isinstance(tag[0], int) and isinstance(tag[1], list)
             and all(isinstance(v, int) and not isinstance(v, bool) for v in tag[1])):
-        return tag[0], tuple(tag[1])
+        return (check_int(tag[0], path, lineno, "scene tag", -big, big),
+                tuple(check_int(v, path, lineno, "scene sub tag", -big, big) for v in tag[1]))
     raise FormatError(f"scene tag must be [type, [sub types]] or an integer, got {tag!r}", path, lineno)
+
+
+def _float(v: int | float) -> float:
+    """A JSON number as a float (an integer too large for a float becomes inf, refused by the limit check)."""
+    try:
+        return float(v)
+    except OverflowError:
+        return float("inf")
 
 
 class TrajnetppConverter(Converter):
@@ -91,13 +101,11 @@ RAW/
         scene_recs: list[tuple[int, int, int, int, int, tuple[int, ...], int]] = []  # id, p, s, e, tag, subs, line
         fps_seen: set[float] = set()
         steps: set[int] = set()
+        lim = limits()
         for lineno, line in numbered_lines(path):
             if not line.strip():
                 continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as err:
-                raise FormatError(f"malformed JSON ({err.msg})", path, lineno) from None
+            rec = parse_json(line, path, lineno)
             if not isinstance(rec, dict):
                 raise FormatError("expected a scene or track record", path, lineno)
             if "track" in rec:
@@ -108,11 +116,15 @@ RAW/
                     raise FormatError("track record needs f, p, x, y", path, lineno) from None
                 if not all(isinstance(v, int) and not isinstance(v, bool) for v in (f, p)):
                     raise FormatError("track f and p must be integers", path, lineno)
+                f = check_int(f, path, lineno, "track f", 0, lim.max_frame)
+                p = check_int(p, path, lineno, "track p", -lim.max_id, lim.max_id)
                 if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (x, y)):
                     raise FormatError("track x and y must be numbers", path, lineno)
-                if not (np.isfinite(x) and np.isfinite(y)):
-                    raise FormatError("track x or y is not finite", path, lineno)
-                rows.append((p, f, float(x), float(y), lineno))
+                x, y = _float(x), _float(y)
+                if not (abs(x) <= lim.max_abs_metres and abs(y) <= lim.max_abs_metres):
+                    raise FormatError(f"track x or y is not finite or beyond +-{lim.max_abs_metres:g} m (the "
+                                      "schema's limit)", path, lineno)
+                rows.append((p, f, x, y, lineno))
             elif "scene" in rec:
                 s = rec["scene"]
                 try:
@@ -121,9 +133,13 @@ RAW/
                         raise TypeError
                 except (KeyError, TypeError):
                     raise FormatError("scene record needs numeric s, e, fps", path, lineno) from None
-                if not (fps > 0 and np.isfinite(fps)):
-                    raise FormatError(f"scene fps must be positive, got {fps}", path, lineno)
-                fps_seen.add(float(fps))
+                start = check_int(start, path, lineno, "scene s", 0, lim.max_frame)
+                end = check_int(end, path, lineno, "scene e", 0, lim.max_frame)
+                fps = _float(fps)
+                if not lim.min_source_fps <= fps <= lim.max_source_fps:
+                    raise FormatError(f"scene fps must be positive, within {lim.min_source_fps:g}.."
+                                      f"{lim.max_source_fps:g} (the schema's limit), got {fps:g}", path, lineno)
+                fps_seen.add(fps)
                 if (end - start) % 20 == 0 and end > start:
                     steps.add(int((end - start) // 20))
                 scene_recs.append((*_scene_ids(s, path, lineno), int(start), int(end), *_scene_tag(s, path, lineno),
@@ -134,7 +150,10 @@ RAW/
             raise FormatError("no track records", path)
         if len(fps_seen) > 1:
             raise FormatError(f"inconsistent scene fps {sorted(fps_seen)}", path)
-        source_fps = exact_fps(fps_seen.pop(), f"{path}: scene fps") if fps_seen else Fraction(5, 2)
+        try:
+            source_fps = exact_fps(fps_seen.pop(), "scene fps") if fps_seen else Fraction(5, 2)
+        except UnihumotionError as err:
+            raise FormatError(err.message, path) from None
         arr = np.array([(p, f) for p, f, _, _, _ in rows], dtype=np.int64)
         frames = np.unique(arr[:, 1])
         if len(steps) > 1:

@@ -1,9 +1,19 @@
-"""Checkpoints: one torch file with the weights, the config, the schema version and the frame settings; written
-atomically (temporary file in the same folder, then os.replace), so a kill never leaves a half-written file."""
+"""Checkpoints: weights, config, optimiser and RNG state as tensors and plain values only, so that loading runs no
+code (``torch.load(weights_only=True)``), followed by a checksum footer.
+
+File layout: the ``torch.save`` bytes, then ``FOOTER_MAGIC`` + the sha256 of those bytes in hex + a newline. The
+footer is checked before ``torch.load`` sees any byte: a damaged file (a flipped byte, a truncation) is refused
+with one line. A file without the footer (a foreign file, or a checkpoint written before checksums) is refused
+too: retrain it. Written atomically (temporary file in the same folder, then os.replace), so a kill never leaves a
+half-written file.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import io
 import os
+import pickle
 import random
 import tempfile
 from pathlib import Path
@@ -16,32 +26,71 @@ from unihumotion.schema import get_schema
 
 from .config import Config, ConfigError
 from .model import MultiTransmotion
+from .outputs import writing
+
+FOOTER_MAGIC = b"\nmtm-checkpoint sha256 "
+FOOTER_LEN = len(FOOTER_MAGIC) + 64 + 1
+HEADS = ("traj_head.", "score_head.", "pose_head.")  # may change shape between pre-training and fine-tuning
+
+
+def checkpoint_bytes(obj: dict[str, Any]) -> bytes:
+    """The bytes of a checkpoint file: ``torch.save(obj)`` followed by the checksum footer."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    body = buf.getvalue()
+    return body + FOOTER_MAGIC + hashlib.sha256(body).hexdigest().encode() + b"\n"
 
 
 def save_atomic(obj: dict[str, Any], path: str | Path) -> None:
+    """Write a checkpoint (with its footer) through a temporary file; an OSError becomes the one-line error."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    data = checkpoint_bytes(obj)
+    with writing(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+
+def checked_body(data: bytes, path: str | Path) -> bytes:
+    """The torch.save bytes of a checkpoint file, after its footer's sha256 matched; else the one-line error."""
+    footer = data[-FOOTER_LEN:]
+    if len(data) <= FOOTER_LEN or not footer.startswith(FOOTER_MAGIC) or not footer.endswith(b"\n"):
+        raise ConfigError("no mtm checksum footer: not an mtm checkpoint, or one written before checkpoints carried "
+                          "a checksum (refused, as loading it could run code); retrain it", path)
+    body, want = data[:-FOOTER_LEN], footer[len(FOOTER_MAGIC):-1].decode("ascii", "replace")
+    got = hashlib.sha256(body).hexdigest()
+    if got != want:
+        raise ConfigError(f"checksum mismatch (sha256 {got[:12]}..., footer says {want[:12]}...): the file is "
+                          "damaged", path)
+    return body
 
 
 def rng_state() -> dict[str, Any]:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    """torch, numpy and python RNG states as tensors and plain values (loadable with weights_only=True)."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    version, internal, gauss_next = random.getstate()
+    return {"torch": torch.get_rng_state(),
+            "numpy": {"name": str(name), "keys": torch.from_numpy(np.asarray(keys, np.int64)), "pos": int(pos),
+                      "has_gauss": int(has_gauss), "cached_gaussian": float(cached)},
+            "python": {"version": int(version), "state": [int(v) for v in internal], "gauss_next": gauss_next}}
 
 
 def set_rng_state(s: dict[str, Any]) -> None:
+    """Restore what :func:`rng_state` returned."""
+    n, p = s["numpy"], s["python"]
     torch.set_rng_state(s["torch"])
-    np.random.set_state(s["numpy"])
-    random.setstate(s["python"])
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    random.setstate((p["version"], tuple(p["state"]), p["gauss_next"]))
 
 
 def make_checkpoint(model: MultiTransmotion, cfg: Config, frame_settings: dict[str, dict], **extra: Any) -> dict[str, Any]:
@@ -50,34 +99,74 @@ def make_checkpoint(model: MultiTransmotion, cfg: Config, frame_settings: dict[s
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint: footer checksum first, then ``torch.load(weights_only=True)``, so no code runs; every
+    problem is one line naming the file."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"checkpoint not found: {path}")
     try:
-        ck = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as e:  # a truncated or foreign file
-        raise ConfigError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
-    if not isinstance(ck, dict) or "model" not in ck or "config" not in ck:
-        raise ConfigError(f"{path}: not an mtm checkpoint")
+        data = path.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"cannot read checkpoint: {e.strerror or e}", path) from None
+    body = checked_body(data, path)
+    try:
+        ck = torch.load(io.BytesIO(body), map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError:  # weights_only refused a global: the file wants to build Python objects
+        raise ConfigError("refused: holds Python objects beyond tensors and plain values (loading them could run "
+                          "code)", path) from None
+    except Exception as e:  # a foreign or inconsistent file behind a valid footer
+        raise ConfigError(f"not a readable checkpoint ({type(e).__name__})", path) from None
+    if not isinstance(ck, dict) or not isinstance(ck.get("model"), dict) or not isinstance(ck.get("config"), dict):
+        raise ConfigError("not an mtm checkpoint (no model weights and config)", path)
+    bad = next((k for k, v in ck["model"].items() if not isinstance(k, str) or not isinstance(v, torch.Tensor)), None)
+    if bad is not None:
+        raise ConfigError(f"not an mtm checkpoint: model entry {bad!r} is not a tensor", path)
     major = str(ck.get("schema_version", "0")).split(".")[0]
     if major != str(get_schema().major):
-        raise ConfigError(f"{path}: written for schema {ck.get('schema_version')}, this is {get_schema().version}")
+        raise ConfigError(f"written for schema {ck.get('schema_version')}, this is {get_schema().version}", path)
     return ck
 
 
-def model_from_checkpoint(ck: dict[str, Any]) -> tuple[MultiTransmotion, Config]:
-    cfg = Config.from_dict(ck["config"], where="checkpoint config")
+def check_state(model: MultiTransmotion, state: dict[str, torch.Tensor], where: str | Path) -> None:
+    """Refuse, with one line naming the first tensor, weights that do not fit ``model`` exactly."""
+    own = model.state_dict()
+    for k, v in own.items():
+        if k not in state:
+            raise ConfigError(f"tensor {k} {tuple(v.shape)} of the model is missing from the checkpoint", where)
+        if tuple(state[k].shape) != tuple(v.shape):
+            raise ConfigError(f"tensor {k} has shape {tuple(state[k].shape)} in the checkpoint but "
+                              f"{tuple(v.shape)} in the model its config builds", where)
+    extra = [k for k in state if k not in own]
+    if extra:
+        raise ConfigError(f"tensor {extra[0]} of the checkpoint is not in the model its config builds", where)
+
+
+def model_from_checkpoint(ck: dict[str, Any], where: str | Path = "checkpoint") -> tuple[MultiTransmotion, Config]:
+    """The model a checkpoint's config builds, with its weights (strict: every tensor, every shape)."""
+    cfg = Config.from_dict(ck["config"], where=f"{where} config")
     model = MultiTransmotion(cfg.model, cfg.mask)
+    check_state(model, ck["model"], where)
     model.load_state_dict(ck["model"])
     return model, cfg
 
 
-def load_init(model: MultiTransmotion, path: str | Path) -> tuple[list[str], list[str]]:
-    """Load pre-trained weights where names and shapes match; returns (missing, unexpected) keys, where a key
-    whose shape differs counts as both."""
-    src = load_checkpoint(path)["model"]
+def load_init(model: MultiTransmotion, src: str | Path | dict[str, Any],
+              where: str | Path | None = None) -> tuple[list[str], list[str]]:
+    """Load pre-trained weights (a checkpoint path, or what :func:`load_checkpoint` returned) where names and
+    shapes match; returns (missing, unexpected) keys, where a key whose shape differs counts as both. Only the
+    output heads may differ in shape (fine-tuning to another number of modes); a backbone tensor of another
+    shape is refused with one line naming it and both shapes."""
+    where = where or (src if not isinstance(src, dict) else "--init checkpoint")
+    state = (load_checkpoint(src) if not isinstance(src, dict) else src)["model"]
     own = model.state_dict()
-    usable = {k: v for k, v in src.items() if k in own and own[k].shape == v.shape}
-    bad_shape = [k for k in src if k in own and own[k].shape != src[k].shape]
+    bad_shape = [k for k in own if k in state and own[k].shape != state[k].shape]
+    backbone = [k for k in bad_shape if not k.startswith(HEADS)]
+    if backbone:
+        k = backbone[0]
+        raise ConfigError(f"--init: tensor {k} has shape {tuple(state[k].shape)} in the checkpoint but "
+                          f"{tuple(own[k].shape)} in this model (only the output heads may differ)", where)
+    usable = {k: v for k, v in state.items() if k in own and k not in bad_shape}
+    if not usable:
+        raise ConfigError("--init: the checkpoint has no tensor of this model", where)
     res = model.load_state_dict(usable, strict=False)
     return sorted(res.missing_keys), sorted(list(res.unexpected_keys) + [f"{k} (shape)" for k in bad_shape])

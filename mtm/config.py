@@ -2,17 +2,22 @@
 
 A config file has up to three tables, ``[model]``, ``[mask]`` and ``[train]``; every key is optional and
 defaults to the paper's values. Sizes that depend on the data (joints, max fps) default to the schema.
+Types are checked against the dataclass fields before anything else happens (an integer field takes no float,
+string or bool; a float field takes an integer; lists hold their declared item type), then the values' ranges;
+each problem is one line naming the file and the key.
 """
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args, get_origin, get_type_hints
 
 from unihumotion.errors import UnihumotionError
+from unihumotion.paths import check_name
 from unihumotion.schema import get_schema
 
 MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
@@ -20,6 +25,43 @@ MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
 
 class ConfigError(UnihumotionError):
     """A config file or value that cannot be used."""
+
+
+_TYPE_WORDS = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+_PLURAL = {int: "integers", float: "numbers", bool: "booleans", str: "strings"}
+MAX_INT = 2**31 - 1  # sizes, counts and seeds beyond this are typos, not requests
+
+
+def _checked(value: Any, tp: Any, key: str, where: str) -> Any:
+    """``value`` if it has type ``tp`` (an int is taken, as a float, for a float field); else the one-line error."""
+    if get_origin(tp) is list:
+        (item,) = get_args(tp)
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: {key} must be a list of {_PLURAL[item]}, got {_show(value)}")
+        return [_checked(v, item, f"{key}[{i}]", where) for i, v in enumerate(value)]
+    ok = isinstance(value, tp) and (tp is bool or not isinstance(value, bool))
+    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+        ok = abs(value) <= 1e300
+        value = float(value) if ok else value
+    if not ok:
+        raise ConfigError(f"{where}: {key} must be {_TYPE_WORDS[tp]}, got {_show(value)} ({type(value).__name__})")
+    if tp is float and not math.isfinite(value):
+        raise ConfigError(f"{where}: {key} must be finite, got {value!r}")
+    if tp is int and not -MAX_INT <= value <= MAX_INT:
+        raise ConfigError(f"{where}: {key} = {_show(value)} is out of range (at most {MAX_INT} in size)")
+    return value
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _check_fields(obj: Any, prefix: str, where: str) -> None:
+    """Type-check (and coerce ints to floats in float fields of) a config dataclass in place."""
+    hints = get_type_hints(type(obj))
+    for f in fields(obj):
+        setattr(obj, f.name, _checked(getattr(obj, f.name), hints[f.name], f"{prefix}.{f.name}", where))
 
 
 @dataclass
@@ -44,6 +86,10 @@ class ModelConfig:
     cv_anchor: bool = False  # trajectory modes are offsets from the ego's constant-velocity extrapolation
     anchor_time_scale: bool = False  # with cv_anchor: offsets = head output x seconds ahead (a mean-velocity correction)
     heading_frame: bool = False  # rotate each scene so the ego's last observed step points along +x (train and eval)
+    # 0: one pose query per (future frame, joint), as the paper. N > 0: one query per joint, whose head gives that
+    # joint's offsets from its last observed position at N knots evenly spread over the predicted horizon (linear in
+    # between, 0 at the last observation): far fewer tokens, and a zero-velocity anchor in either pose_mode
+    pose_query_knots: int = 0
 
     def resolved(self) -> ModelConfig:
         """Copy with schema-dependent zeros filled in."""
@@ -112,21 +158,43 @@ class Config:
                 raise ConfigError(f"{where}: unknown table [{key}]; known: {', '.join(known)}")
         for name, cls in known.items():
             table = raw.get(name, {})
+            if not isinstance(table, dict):
+                raise ConfigError(f"{where}: [{name}] must be a table, got {_show(table)} ({type(table).__name__})")
             names = {f.name: f for f in fields(cls)}
             for key in table:
                 if key not in names:
                     raise ConfigError(f"{where}: unknown key {name}.{key}; known: {', '.join(names)}")
-            parts[name] = cls(**table)
+            hints = get_type_hints(cls)
+            parts[name] = cls(**{k: _checked(v, hints[k], f"{name}.{k}", where) for k, v in table.items()})
         cfg = Config(**parts)
         cfg.validate(where)
         return cfg
 
     def validate(self, where: str = "config") -> None:
+        """Types first (one line naming the key), then ranges; raises ConfigError."""
+        if not all(isinstance(p, c) for p, c in ((self.model, ModelConfig), (self.mask, MaskConfig),
+                                                   (self.train, TrainConfig))):
+            raise ConfigError(f"{where}: model, mask and train must be ModelConfig, MaskConfig and TrainConfig")
+        for prefix in ("model", "mask", "train"):
+            _check_fields(getattr(self, prefix), prefix, where)
         m, k, t = self.model, self.mask, self.train
+        schema = get_schema()
         checks = [
-            (m.d_model > 0 and m.d_model % m.n_heads == 0, "model.d_model must be a positive multiple of n_heads"),
+            (m.n_heads >= 1, "model.n_heads must be >= 1"),
+            (m.d_model > 0 and m.n_heads >= 1 and m.d_model % m.n_heads == 0,
+             "model.d_model must be a positive multiple of n_heads"),
+            (m.d_model <= 16384 and m.d_ff <= 65536, "model.d_model must be <= 16384 and model.d_ff <= 65536"),
+            (m.d_ff >= 1, "model.d_ff must be >= 1"),
             (m.cmt_layers >= 0 and m.social_layers >= 1, "model.social_layers must be >= 1, cmt_layers >= 0"),
-            (m.k_modes >= 1, "model.k_modes must be >= 1"),
+            (m.cmt_layers <= 256 and m.social_layers <= 256, "model.cmt_layers and social_layers must be <= 256"),
+            (1 <= m.k_modes <= 1024, "model.k_modes must be in [1, 1024]"),
+            (m.num_joints in (0, schema.num_joints), f"model.num_joints must be 0 or the schema's {schema.num_joints}"),
+            (0 <= m.max_fps <= 1000, "model.max_fps must be in [0, 1000] (0 = the schema's)"),
+            (m.max_obs_seconds <= 3600 and m.max_pred_seconds <= 3600, "model.max_obs/pred_seconds must be <= 3600"),
+            (1 <= m.max_agents <= 4096, "model.max_agents must be in [1, 4096]"),
+            (m.pose_obs_seconds >= 0 and m.pose_pred_seconds >= 0, "model.pose_obs/pred_seconds must be >= 0"),
+            (m.pose_query_knots >= 0, "model.pose_query_knots must be >= 0"),
+            (m.pixel_scale > 0, "model.pixel_scale must be > 0"),
             (0.0 <= m.dropout < 1.0, "model.dropout must be in [0, 1)"),
             (set(m.modalities) <= set(MODALITIES) and "traj" in m.modalities,
              f"model.modalities must include traj and be among {', '.join(MODALITIES)}"),
@@ -140,11 +208,25 @@ class Config:
             (t.pose_mode in ("displacement", "root_relative"), "train.pose_mode: displacement or root_relative"),
             (not t.weights or len(t.weights) == len(t.datasets), "train.weights needs one weight per dataset"),
             (all(w >= 0 for w in t.weights), "train.weights must be >= 0"),
+            (not t.weights or sum(t.weights) > 0, "train.weights must not all be 0"),
             (t.neighbours >= 0, "train.neighbours must be >= 0"),
+            (0.0 <= t.lr_drop_fraction <= 1.0, "train.lr_drop_fraction must be in [0, 1]"),
+            (t.lr_drop_factor > 0, "train.lr_drop_factor must be > 0"),
+            (t.grad_clip > 0, "train.grad_clip must be > 0"),
+            (t.seed >= 0, "train.seed must be >= 0"),
+            (min(t.w_traj, t.w_score, t.w_pose) >= 0, "train.w_traj, w_score and w_pose must be >= 0"),
+            (t.val_every >= 1 and t.log_every >= 1, "train.val_every and train.log_every must be >= 1"),
+            (min(t.val_batches, t.save_every, t.max_steps) >= 0, "train.val_batches, save_every and max_steps "
+             "must be >= 0"),
+            (t.max_minutes >= 0, "train.max_minutes must be >= 0"),
         ]
         for ok, msg in checks:
             if not ok:
                 raise ConfigError(f"{where}: {msg}")
+        for key, names in (("train.datasets", t.datasets), ("train.setting", [t.setting] if t.setting else []),
+                           ("train.train_split", [t.train_split]), ("train.val_split", [t.val_split])):
+            for n in names:
+                check_name(n, key, where)
 
 
 def load_config(path: str | Path | None = None) -> Config:
@@ -160,7 +242,12 @@ def load_config(path: str | Path | None = None) -> Config:
     if not p.is_file():
         raise ConfigError(f"config file not found: {p}")
     try:
-        raw = tomllib.loads(p.read_text())
+        raw = tomllib.loads(p.read_bytes().decode("utf-8"))
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        line = e.object[:e.start].count(b"\n") + 1
+        raise ConfigError(f"{p}:{line}: not UTF-8 text (byte {e.object[e.start]:#04x})") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
     return Config.from_dict(raw, where=str(p))

@@ -22,7 +22,7 @@ from torch import Tensor
 
 from unihumotion.reader import nearest_neighbours
 
-from .config import Config
+from .config import Config, ConfigError
 
 OBS_MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
 
@@ -213,17 +213,26 @@ class Source:
         return f"{self.dataset}/{self.split}/{self.setting}" + (" scenes" if self.scenes else "")
 
 
-def open_sources(path: Any, split: str, datasets: Sequence[str] = (), setting: str = "",
-                 scenes: bool = False) -> list[Source]:
-    """Every (dataset, setting) with windows in ``split`` (with ``scenes``: with source-defined benchmark scenes,
-    e.g. Trajnet++ scene records); raises ValueError naming what is there otherwise."""
+def open_data(path: Any, verify: bool = True) -> Any:
+    """``unihumotion.open(path, verify=verify)``: with ``verify`` the shards' sha256 are checked against the
+    manifest (a damaged shard is a one-line error, never silently trained on). An opened dataset passes through."""
     import unihumotion
+    from unihumotion.reader import UnifiedDataset
 
-    ds = unihumotion.open(path)
+    return path if isinstance(path, UnifiedDataset) else unihumotion.open(path, verify=verify)
+
+
+def open_sources(path: Any, split: str, datasets: Sequence[str] = (), setting: str = "",
+                 scenes: bool = False, verify: bool = True) -> list[Source]:
+    """Every (dataset, setting) with windows in ``split`` (with ``scenes``: with source-defined benchmark scenes,
+    e.g. Trajnet++ scene records); raises ConfigError naming what is there otherwise. ``path`` is an OUT folder
+    (opened with :func:`open_data`) or an already opened dataset."""
+    ds = open_data(path, verify)
     names = list(datasets) or list(ds.datasets)
     unknown = [n for n in names if n not in ds.datasets]
     if unknown:
-        raise ValueError(f"dataset(s) {', '.join(unknown)} not in {path}; it has {', '.join(ds.datasets) or 'none'}")
+        raise ConfigError(f"dataset(s) {', '.join(unknown)} not in {ds.path}; it has "
+                          f"{', '.join(ds.datasets) or 'none'}")
     out = []
     for name in names:
         if split not in ds.splits(name):

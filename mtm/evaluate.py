@@ -1,7 +1,13 @@
-"""Evaluation of a model (or a baseline) on one split: metrics per (dataset, setting)."""
+"""Evaluation of a model (or a baseline) on one split: metrics per (dataset, setting).
+
+Pose datasets with a forecasting protocol (:data:`mtm.metrics.POSE_PROTOCOLS`) are scored in the protocol's local
+frame on its joints and horizons; Human3.6M also per action (``by_action``, and ``action_mean``: the mean over
+actions), on every window or on HRI's 256 test windows per action (``windows="hri256"``).
+"""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator, Sequence
 from typing import Any
 
@@ -9,10 +15,68 @@ import numpy as np
 import torch
 from torch import nn
 
+from unihumotion.schema import get_schema
+
 from .baselines import constant_velocity
 from .config import Config
 from .data import Batch, BatchPlan, Source, load_batch
-from .metrics import DEFAULT_MPJPE_MS, LED_UNITS, MetricAccumulator, paired_comparison
+from .metrics import (
+    DEFAULT_MPJPE_MS,
+    LED_UNITS,
+    POSE_PROTOCOLS,
+    ROOT_JOINT,
+    MetricAccumulator,
+    paired_comparison,
+)
+
+WINDOW_CHOICES = ("all", "hri256")
+HRI_SEED = 1234567890  # HRI's find_indices_256 (after SRNN): one RandomState per action, 128 draws per sub-action
+_H36M_NAME = re.compile(r"^(?P<subject>[^/]+)/(?P<action>.+?)[_ ](?P<sub>\d+)$")
+
+
+def h36m_action(sequence: str) -> str:
+    """The action of a Human3.6M sequence name (``S11/walking_1`` -> ``walking``; ``S11/Walking 1`` -> ``walking``)."""
+    m = _H36M_NAME.match(sequence)
+    return (m.group("action") if m else sequence.split("/", 1)[-1]).lower()
+
+
+def hri256_indices(index: Any, obs_frames: int, pred_frames: int) -> tuple[np.ndarray, dict[str, str]]:
+    """Positions in a window index of HRI's Human3.6M test windows: per (subject, action), a RandomState(1234567890)
+    draws 128 start frames for sub-action 1 and 128 for sub-action 2 in turn (``find_indices_256``, input 50,
+    at 25 fps), each in [16, frames - 150). Sequence lengths come from the windows (every start is a window in
+    gap-free mocap). Returns the positions (repeats kept, as HRI) and the actions left out, with the reason."""
+    seq = np.asarray(index.column("sequence").to_pylist(), dtype=object)
+    start = index.column("start_frame").to_numpy()
+    length = obs_frames + pred_frames
+    at = {(str(q), int(f)): i for i, (q, f) in enumerate(zip(seq, start))}
+    frames: dict[str, int] = {}
+    for q, f in zip(seq, start):
+        frames[q] = max(frames.get(q, 0), int(f) + length)
+    actions: dict[tuple[str, str], dict[str, str]] = {}
+    for q in frames:
+        m = _H36M_NAME.match(q)
+        if m:
+            actions.setdefault((m.group("subject"), m.group("action")), {})[m.group("sub")] = q
+    picked: list[int] = []
+    skipped: dict[str, str] = {}
+    for (subject, action), subs in sorted(actions.items()):
+        name = f"{subject}/{action}"
+        if "1" not in subs or "2" not in subs:
+            skipped[name] = f"sub-action {'1' if '1' not in subs else '2'} missing (HRI draws both in turn)"
+            continue
+        rng = np.random.RandomState(HRI_SEED)
+        t1, t2 = frames[subs["1"]] - 150, frames[subs["2"]] - 150
+        if min(t1, t2) <= 16:
+            skipped[name] = "a sub-action is shorter than 167 frames"
+            continue
+        for _ in range(128):
+            for q, s in ((subs["1"], rng.randint(16, t1)), (subs["2"], rng.randint(16, t2))):
+                key = (q, int(s) + 50 - obs_frames)
+                if key not in at:
+                    raise ValueError(f"{q}: no window starting at frame {key[1]} for HRI's test windows "
+                                     f"(convert with the h36m frame setting and --stride 1)")
+                picked.append(at[key])
+    return np.asarray(picked, dtype=np.int64), skipped
 
 
 def perturb_pose(b: Batch, noise_std_mm: float = 0.0, keep_ratio: float = 1.0, seed: int = 0) -> Batch:
@@ -33,9 +97,14 @@ def perturb_pose(b: Batch, noise_std_mm: float = 0.0, keep_ratio: float = 1.0, s
 
 
 def batches(src: Source, cfg: Config, batch_size: int, max_batches: int = 0,
-            modalities: Sequence[str] | None = None) -> Iterator[tuple[np.ndarray, Batch]]:
-    plan = BatchPlan([len(src)], batch_size, shuffle=False)
-    for i, (_, idx) in enumerate(plan):
+            modalities: Sequence[str] | None = None,
+            indices: np.ndarray | None = None) -> Iterator[tuple[np.ndarray, Batch]]:
+    """Batches over every window of ``src`` in order, or over the window positions ``indices``."""
+    if indices is None:
+        chunks: Iterator[np.ndarray] = (idx for _, idx in BatchPlan([len(src)], batch_size, shuffle=False))
+    else:
+        chunks = (indices[j:j + batch_size] for j in range(0, len(indices), batch_size))
+    for i, idx in enumerate(chunks):
         if max_batches and i >= max_batches:
             break
         yield idx, load_batch(src, idx, cfg, train=False, modalities=modalities)
@@ -43,29 +112,49 @@ def batches(src: Source, cfg: Config, batch_size: int, max_batches: int = 0,
 
 @torch.no_grad()
 def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: int = 64, inputs: Sequence[str] | None = None,
-                    pose_noise_std: float = 0.0, pose_keep_ratio: float = 1.0, mpjpe_ms: Sequence[int] = DEFAULT_MPJPE_MS,
-                    horizons: Sequence[float] | None = None, nba_units: bool = False, max_batches: int = 0,
-                    device: torch.device | str = "cpu", paired_cv: bool = False) -> dict[str, Any]:
-    """Metrics of ``model`` on every window of ``src``; with ``paired_cv`` also its paired difference from constant
-    velocity on the same windows, with a 95 % interval from a bootstrap over agents (``vs_cv``)."""
+                    pose_noise_std: float = 0.0, pose_keep_ratio: float = 1.0,
+                    mpjpe_ms: Sequence[int] | None = None, horizons: Sequence[float] | None = None,
+                    nba_units: bool = False, max_batches: int = 0, device: torch.device | str = "cpu",
+                    paired_cv: bool = False, windows: str = "all") -> dict[str, Any]:
+    """Metrics of ``model`` on every window of ``src`` (``windows="hri256"``: Human3.6M's HRI test windows); with
+    ``paired_cv`` also its paired difference from constant velocity on the same windows, with a 95 % interval from
+    a bootstrap over agents (``vs_cv``). ``mpjpe_ms`` None: the dataset protocol's horizons (else 160-1000 ms)."""
+    if windows not in WINDOW_CHOICES:
+        raise ValueError(f"windows must be one of {', '.join(WINDOW_CHOICES)}, got {windows!r}")
+    protocol = POSE_PROTOCOLS.get(src.dataset)
+    if mpjpe_ms is None or not len(mpjpe_ms):
+        mpjpe_ms = protocol.mpjpe_ms if protocol else DEFAULT_MPJPE_MS
     was = model.training
     model.eval()
     acc = cv_acc = None
     agents: list[str] = []
     index = src.windows.index if hasattr(src.windows, "index") else None
     tags = index["tag"].to_numpy() if index is not None and "tag" in index.column_names else None
-    for i, (idx, b) in enumerate(batches(src, cfg, batch_size, max_batches)):
+    picked, skipped = None, {}
+    if windows == "hri256":
+        if src.dataset != "h36m" or index is None:
+            raise ValueError(f"--windows hri256 is Human3.6M's protocol; {src.name} is not h36m")
+        picked, skipped = hri256_indices(index, src.windows.setting.obs_frames, src.windows.setting.pred_frames)
+        if not len(picked):
+            raise ValueError(f"{src.name}: no action has both sub-actions for HRI's 256 test windows")
+    actions = None
+    if src.dataset == "h36m" and index is not None:
+        actions = np.asarray([h36m_action(q) for q in index.column("sequence").to_pylist()], dtype=object)
+    for i, (idx, b) in enumerate(batches(src, cfg, batch_size, max_batches, indices=picked)):
         b = perturb_pose(b, pose_noise_std, pose_keep_ratio, seed=i).to(device)
         if acc is None:
             acc = MetricAccumulator(b.fps, b.pred_frames, b.pose_pred_frames, horizons, mpjpe_ms,
-                                    LED_UNITS if nba_units else 1.0)
+                                    LED_UNITS if nba_units else 1.0,
+                                    pose_joints=protocol.unified_joints() if protocol else None,
+                                    pose_root=ROOT_JOINT if protocol else None,
+                                    world_pose=cfg.train.pose_mode == "displacement")
             if paired_cv:
                 cv_acc = MetricAccumulator(b.fps, b.pred_frames, 0, horizons, (), LED_UNITS if nba_units else 1.0)
         out = model(b, inputs=inputs)
         pose = out.get("pose")
         pose_ok = (b.y_pose_valid & out["pose_valid"]) if pose is not None else None
-        acc.update(out["traj"], out["scores"], b.y_traj, b.y_traj_valid, pose, b.y_pose, pose_ok,
-                   groups=None if tags is None else tags[idx])
+        groups = tags[idx] if tags is not None else actions[idx] if actions is not None else None
+        acc.update(out["traj"], out["scores"], b.y_traj, b.y_traj_valid, pose, b.y_pose, pose_ok, groups=groups)
         if cv_acc is not None:
             cv = constant_velocity(b)[:, :, None]
             cv_acc.update(cv, torch.zeros(b.size, 1, device=cv.device), b.y_traj, b.y_traj_valid)
@@ -77,8 +166,19 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
         res["vs_cv"] = paired_comparison(acc, cv_acc, np.asarray(agents, dtype=object))
     res.update({"dataset": src.dataset, "split": src.split, "setting": src.setting,
                 "units": "LED (feet x 28/94)" if nba_units else "m", "windows": "scenes" if src.scenes else "all"})
-    if "by_group" in res:  # the groups are the source's scene tags (Trajnet++: 1 static ... 4 non-interacting)
+    if "by_group" in res and actions is not None:  # Human3.6M: per action, and the mean over actions
+        res["by_action"] = res.pop("by_group")
+        if "group_mean" in res:
+            res["action_mean"] = res.pop("group_mean")
+        res["hri_windows"] = windows == "hri256"
+        if skipped:
+            res["actions_left_out"] = skipped
+    elif "by_group" in res:  # the groups are the source's scene tags (Trajnet++: 1 static ... 4 non-interacting)
         res["by_tag"] = res.pop("by_group")
+        res.pop("group_mean", None)
+    if protocol is not None and acc is not None and acc.ms:
+        res["mpjpe_protocol"] = {"description": protocol.description, "frame": "local (root-relative)",
+                                 "joints": [get_schema().joints[j] for j in protocol.unified_joints()]}
     if inputs is not None:
         res["inputs"] = list(inputs)
     if pose_noise_std:

@@ -1,9 +1,18 @@
 """Evaluation metrics on the ego: ADE/FDE of the best-scored mode, minADE/minFDE over K (FDE chosen independently,
-as LED), per-horizon values, and MPJPE (mm) at given milliseconds."""
+as LED), per-horizon values, and MPJPE (mm) at given milliseconds.
+
+MPJPE comes in two frames. ``mpjpe``/``mpjpe_ms`` is the pose-forecasting protocol's local error on the datasets
+that have one (:data:`POSE_PROTOCOLS`: Human3.6M, AMASS, 3DPW, as History Repeats Itself scores them): the global
+translation is removed (prediction and truth each taken relative to their own pelvis, frame by frame) and only the
+protocol's joints are scored. ``mpjpe_world``/``mpjpe_world_ms`` is the error of the joints where they are, which
+counts the body's own travel (on other datasets the two are the same). Global rotation cannot be removed from
+positions alone: convert with ``--local`` (h36m expmap, amass), which zeroes it as the protocol does.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -13,6 +22,40 @@ LED_UNITS = (1 / 0.3048) * (28 / 94)  # metres -> LED's "metres" (feet x 28/94),
 DEFAULT_MPJPE_MS = (160, 400, 720, 1000)
 # min_fde picks its mode independently (LED); fde_of_min_ade is the FDE of the min-ADE mode (Trajnet++ Top-k)
 TRAJ_KEYS = ("ade", "fde", "min_ade", "min_fde", "fde_of_min_ade")
+POSE_KEYS = ("mpjpe", "mpjpe_world")  # each also per horizon, as <key>_ms
+
+
+@dataclass(frozen=True)
+class PoseProtocol:
+    """A pose-forecasting protocol: the source skeleton's joints it scores, and its horizons."""
+
+    convention: str  # the schema convention the joint ids refer to
+    source_joints: tuple[int, ...]
+    mpjpe_ms: tuple[int, ...]
+    description: str
+
+    def unified_joints(self) -> list[int]:
+        """Unified joint ids carrying the protocol's joints (through the schema's joint map), ascending."""
+        from unihumotion.schema import get_schema
+
+        to_unified = get_schema().conventions[self.convention].to_unified
+        return [u for u, src in enumerate(to_unified) if src is not None and src in self.source_joints]
+
+
+# HRI (History Repeats Itself, wei-mao-2019/HisRepItself): Human3.6M scores 22 of the 32 joints (it drops
+# [0, 1, 6, 11, 16, 20, 23, 24, 28, 31]: pelvis, hips and spine base are fixed once the global motion is removed,
+# the others duplicate a joint); AMASS and 3DPW score SMPL joints 4..21 (no pelvis, hips or spine1).
+H36M_HRI_JOINTS = (2, 3, 4, 5, 7, 8, 9, 10, 12, 13, 14, 15, 17, 18, 19, 21, 22, 25, 26, 27, 29, 30)
+H36M_MPJPE_MS = (80, 160, 320, 400, 560, 720, 880, 1000)
+POSE_PROTOCOLS: dict[str, PoseProtocol] = {
+    "h36m": PoseProtocol("h36m", H36M_HRI_JOINTS, H36M_MPJPE_MS,
+                         "HRI Human3.6M: 22 joints, root-relative, 80-1000 ms"),
+    "amass": PoseProtocol("smplh", tuple(range(4, 22)), DEFAULT_MPJPE_MS,
+                          "HRI AMASS: SMPL joints 4-21 (18), root-relative"),
+    "3dpw": PoseProtocol("smpl", tuple(range(4, 22)), DEFAULT_MPJPE_MS,
+                         "HRI 3DPW: SMPL joints 4-21 (18), root-relative"),
+}
+ROOT_JOINT = 0  # unified pelvis
 
 
 def _nanmean(v: list[float]) -> float | None:
@@ -22,17 +65,29 @@ def _nanmean(v: list[float]) -> float | None:
 
 
 class MetricAccumulator:
+    """Per-sample metrics, averaged in :meth:`result`.
+
+    Pose: ``pose_root`` (a unified joint id) makes ``mpjpe`` the local error (prediction and truth relative to their
+    own root joint, every frame) over ``pose_joints`` (None: every valid joint); without it ``mpjpe`` is the world
+    error. ``world_pose``: the pose tensors are world positions up to one rigid motion shared by prediction and truth
+    (the displacement representation), so ``mpjpe_world`` is reported too.
+    """
+
     def __init__(self, fps: float, pred_frames: int, pose_pred_frames: int = 0,
                  horizons_s: Sequence[float] | None = None, mpjpe_ms: Sequence[int] = DEFAULT_MPJPE_MS,
-                 scale: float = 1.0):
+                 scale: float = 1.0, pose_joints: Sequence[int] | None = None, pose_root: int | None = None,
+                 world_pose: bool = True):
         self.fps, self.Tp, self.Tpp, self.scale = fps, pred_frames, pose_pred_frames, scale
+        self.pose_joints = None if pose_joints is None else list(pose_joints)
+        self.pose_root, self.world_pose = pose_root, world_pose
         if horizons_s is None:
             horizons_s = [float(h) for h in range(1, int(pred_frames / fps + 1e-9) + 1)]
         self.horizons = {h: round(h * fps) for h in horizons_s if 1 <= round(h * fps) <= pred_frames}
         self.ms = {int(ms): round(ms / 1000 * fps) - 1 for ms in mpjpe_ms}
         self.ms = {ms: f for ms, f in self.ms.items() if 0 <= f < pose_pred_frames}
         self.vals: dict[str, list[float]] = {}
-        self.groups: list[int] = []  # per sample, when update() is given groups (e.g. Trajnet++ scene types)
+        self.groups: list = []  # per sample, when update() is given groups (e.g. Trajnet++ scene types)
+        self.pose_groups: list = []  # per pose sample, the same groups (e.g. Human3.6M actions)
         self.k = 0
 
     def _add(self, key: str, v: Tensor) -> None:
@@ -63,12 +118,44 @@ class MetricAccumulator:
             self._add(pre + "min_fde", last.min(1).values)
             self._add(pre + "fde_of_min_ade", last.gather(1, ade_k.nan_to_num(float("inf")).argmin(1)[:, None])[:, 0])
         if pose is not None and y_pose is not None and pose_ok is not None and pose.shape[1] > 0:
-            pe = torch.linalg.vector_norm(pose - y_pose, dim=-1).double() * 1000.0  # (B, Tpp, J) mm
-            o = pose_ok.double()
-            per_frame = (pe * o).sum(2) / o.sum(2)  # (B, Tpp), NaN where no valid joint
-            self._add("mpjpe", (pe * o).sum((1, 2)) / o.sum((1, 2)))
-            for ms, f in self.ms.items():
-                self._add(f"mpjpe/{ms}", per_frame[:, f])
+            if groups is not None:
+                self.pose_groups.extend(np.asarray(groups).tolist())
+            e = (pose - y_pose).double()  # (B, Tpp, J, 3)
+            if self.world_pose:
+                self._add_pose("mpjpe_world", e, pose_ok)
+            if self.pose_root is None:
+                self._add_pose("mpjpe", e, pose_ok)
+            else:
+                r = self.pose_root
+                e_loc, ok_loc = e - e[:, :, r:r + 1], pose_ok & pose_ok[:, :, r:r + 1]
+                if self.pose_joints is not None:
+                    e_loc, ok_loc = e_loc[:, :, self.pose_joints], ok_loc[:, :, self.pose_joints]
+                self._add_pose("mpjpe", e_loc, ok_loc)
+
+    def _add_pose(self, key: str, e: Tensor, ok: Tensor) -> None:
+        """Mean per-joint L2 (mm) of error vectors e (B, Tpp, J, 3) over the valid joints ok (B, Tpp, J)."""
+        pe = torch.linalg.vector_norm(e, dim=-1) * 1000.0
+        o = ok.double()
+        per_frame = (pe * o).sum(2) / o.sum(2)  # (B, Tpp), NaN where no valid joint
+        self._add(key, (pe * o).sum((1, 2)) / o.sum((1, 2)))
+        for ms, f in self.ms.items():
+            self._add(f"{key}/{ms}", per_frame[:, f])
+
+    def _pose_result(self, select: np.ndarray | None = None) -> dict:
+        out: dict = {}
+        for key in POSE_KEYS:
+            vals = np.asarray(self.vals.get(key, []), float)
+            if select is not None and vals.size:
+                vals = vals[select]
+            if _nanmean(vals.tolist()) is None:
+                continue
+            out[key] = _nanmean(vals.tolist())
+            per = {}
+            for ms in self.ms:
+                v = np.asarray(self.vals.get(f"{key}/{ms}", []), float)
+                per[str(ms)] = _nanmean((v[select] if select is not None else v).tolist())
+            out[f"{key}_ms"] = per
+        return out
 
     def result(self) -> dict:
         r: dict = {"samples": int(len(self.vals.get("samples", []))), "k": self.k}
@@ -81,9 +168,21 @@ class MetricAccumulator:
             r["by_group"] = {str(v): {"samples": int((g == v).sum())} | {
                 key: _nanmean(np.asarray(self.vals.get(key, []))[g == v].tolist())
                 for key in TRAJ_KEYS} for v in np.unique(g)}
-        if _nanmean(self.vals.get("mpjpe", [])) is not None:
-            r["mpjpe"] = _nanmean(self.vals["mpjpe"])
-            r["mpjpe_ms"] = {str(ms): _nanmean(self.vals.get(f"mpjpe/{ms}", [])) for ms in self.ms}
+        r.update(self._pose_result())
+        if self.pose_groups and len(self.pose_groups) == len(self.vals.get("mpjpe", [])):
+            pg = np.asarray(self.pose_groups)
+            by = r.setdefault("by_group", {})
+            for v in np.unique(pg):
+                by.setdefault(str(v), {"samples": int((pg == v).sum())}).update(self._pose_result(pg == v))
+            # the protocol's average: over groups (e.g. actions) of each group's mean, not over windows
+            mean: dict = {}
+            for key in POSE_KEYS:
+                per = [b[f"{key}_ms"] for b in by.values() if f"{key}_ms" in b]
+                if per:
+                    mean[f"{key}_ms"] = {str(ms): _nanmean([p[str(ms)] for p in per if p[str(ms)] is not None])
+                                         for ms in self.ms}
+                    mean[key] = _nanmean([b[key] for b in by.values() if b.get(key) is not None])
+            r["group_mean"] = mean | {"groups": len(by)}
         return r
 
 

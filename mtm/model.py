@@ -9,7 +9,9 @@ Reads top to bottom:
   3. cross-modality transformer per agent;
   4. trajectory and 3D-pose tokens of all agents of a scene are packed into one sequence (ego first); social
      transformer, whose last layer computes only the ego's tokens;
-  5. heads: K trajectory modes + mode scores from the ego's trajectory queries; 3D pose from its pose queries.
+  5. heads: K trajectory modes + mode scores from the ego's trajectory queries; 3D pose from its pose queries
+     (one per future frame and joint, as the paper; or, with ``model.pose_query_knots``, one per joint giving
+     that joint's offsets from its last observed position at a few knots over the horizon).
 
 Shapes: B scenes, A agent slots, R real agents (rows), To/Tp observed/predicted trajectory frames, Tpo/Tpp
 observed/predicted pose frames, J joints, d hidden size, K modes.
@@ -44,6 +46,19 @@ def grid_indices(n_obs: int, n_pred: int, fps: float, max_fps: int) -> tuple[Ten
     back), future step j -> j*s (0 = first prediction, counting forward), with s = max_fps / fps."""
     s = stride(fps, max_fps)
     return (torch.arange(n_obs - 1, -1, -1) * s, torch.arange(n_pred) * s)
+
+
+def knot_weights(n_frames: int, knots: int) -> Tensor:
+    """(n_frames, knots) linear-interpolation weights: future frame i (1-based) lies at i / n_frames of the horizon,
+    knot k (1-based) at k / knots, and the value at 0 (the last observation) is 0."""
+    u = torch.arange(1, n_frames + 1, dtype=torch.float64) * knots / n_frames  # position in knot units, (0, K]
+    lo = torch.floor(u).clamp(max=knots - 1)
+    f = u - lo  # weight of knot lo + 1 (1-based); 1 - f of knot lo (knot 0 is the fixed 0)
+    w = torch.zeros(n_frames, knots + 1, dtype=torch.float64)
+    rows = torch.arange(n_frames)
+    w[rows, lo.long()] = 1 - f
+    w[rows, lo.long() + 1] += f
+    return w[:, 1:].float()
 
 
 def stride(fps: float, max_fps: int) -> int:
@@ -101,7 +116,7 @@ class MultiTransmotion(nn.Module):
         self.ln_f = nn.LayerNorm(d)
         self.traj_head = nn.Linear(d, 2 * cfg.k_modes)
         self.score_head = nn.Linear(d, cfg.k_modes)
-        self.pose_head = nn.Linear(d, 3)
+        self.pose_head = nn.Linear(d, 3 * max(cfg.pose_query_knots, 1))
         self.apply(self._init)
 
     @staticmethod
@@ -175,13 +190,15 @@ class MultiTransmotion(nn.Module):
             raise ValueError(f"{To} observed / {Tp} predicted frames at {b.fps:g} fps exceed the model's time tables "
                              f"({cfg.max_obs_seconds:g} s / {cfg.max_pred_seconds:g} s)")
         joints = torch.arange(J)
+        knots = cfg.pose_query_knots
+        n_pq = min(Tpp, 1) if knots else Tpp  # pose query frames per joint
         segments = [  # (type, time index (n,), joint index (n,), features (R, n, f) or None, valid (R, n))
             (TRAJ_OBS, obs_t, None, b.x["traj"], valid["traj"]),
             (TRAJ_QUERY, fut_t, None, None, b.agent_mask.new_ones(B, A, Tp)),
             (BOX3D, obs_t, None, b.x.get("bbox3d"), valid.get("bbox3d")),
             (BOX2D, obs_t, None, b.x.get("bbox2d"), valid.get("bbox2d")),
             (POSE3D_OBS, pobs_t.repeat_interleave(J), joints.repeat(Tpo), b.x.get("pose3d"), valid.get("pose3d")),
-            (POSE3D_QUERY, pfut_t.repeat_interleave(J), joints.repeat(Tpp), None, None),
+            (POSE3D_QUERY, pfut_t[:n_pq].repeat_interleave(J), joints.repeat(n_pq), None, None),
             (POSE2D_OBS, pobs_t.repeat_interleave(J), J + joints.repeat(Tpo), b.x.get("pose2d"), valid.get("pose2d")),
         ]
         types, times, jids, feats, oks = [], [], [], [], []
@@ -203,7 +220,7 @@ class MultiTransmotion(nn.Module):
                 f = x[scene, agent].reshape(R, n, hi - lo)
                 feats.append(F.pad(f, (lo, N_FEATURES - hi)))
             if typ == POSE3D_QUERY:  # ego only
-                ok_r = (agent == 0)[:, None] & pose_q[scene].reshape(R, n)
+                ok_r = (agent == 0)[:, None] & pose_q[scene, :n_pq].reshape(R, n)
             elif ok is None:
                 ok_r = torch.zeros(R, n, dtype=torch.bool, device=dev)
             else:
@@ -278,9 +295,16 @@ class MultiTransmotion(nn.Module):
             has_q = bool((typ_l == POSE3D_QUERY).any())
             first = int((typ_l == POSE3D_QUERY).nonzero()[0]) if has_q else 0
             k_idx = e_lay[q_pose] - first  # frame-major, joint-minor
-            pose = s.new_zeros(B, Tpp * J, 3)
-            pose[e_scene[q_pose], k_idx] = self.pose_head(s[e_scene[q_pose], e_pos[q_pose]])
-            out["pose"] = pose.view(B, Tpp, J, 3)  # (B, Tpp, J, 3)
+            if knots:  # per joint: offsets at the knots -> every predicted frame, plus the last observed pose
+                coef = s.new_zeros(B, J, knots, 3)
+                coef[e_scene[q_pose], k_idx] = self.pose_head(s[e_scene[q_pose], e_pos[q_pose]]).view(-1, knots, 3)
+                last = b.x["pose3d"][:, 0, -1] if "pose3d" in b.x else s.new_zeros(B, J, 3)  # zeros where absent
+                pose = torch.einsum("tk,bjkc->btjc", knot_weights(Tpp, knots).to(s), coef) + last[:, None]
+                out["pose"] = pose  # (B, Tpp, J, 3)
+            else:
+                pose = s.new_zeros(B, Tpp * J, 3)
+                pose[e_scene[q_pose], k_idx] = self.pose_head(s[e_scene[q_pose], e_pos[q_pose]])
+                out["pose"] = pose.view(B, Tpp, J, 3)  # (B, Tpp, J, 3)
             out["pose_valid"] = pose_q  # which joints were predicted
         return out
 

@@ -13,33 +13,44 @@ from unihumotion.schema import get_schema
 
 from .baselines import ConstantVelocity
 from .checkpoint import load_checkpoint, model_from_checkpoint
-from .config import Config
+from .config import Config, ConfigError
 from .data import load_batch, open_sources
+from .outputs import check_writable, writing
 
 
 def plot_windows(data: str | Path, out: str | Path, *, checkpoint: str | Path | None = None, split: str = "test",
-                 setting: str = "", dataset: str = "", windows: Sequence[int] = (0,)) -> None:
+                 setting: str = "", dataset: str = "", windows: Sequence[int] = (0,), verify: bool = True) -> None:
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise ValueError("mtm plot needs matplotlib: pip install 'unihumotion[plot]'") from None
+        raise ConfigError("mtm plot needs matplotlib: pip install 'unihumotion[plot]'") from None
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    out = Path(out)
+    fmt = out.suffix[1:].lower() or "png"
+    if fmt not in FigureCanvasBase.get_supported_filetypes():
+        raise ConfigError(f"unknown figure format {fmt!r}; use one of "
+                          f"{', '.join(sorted(FigureCanvasBase.get_supported_filetypes()))}", out)
+    if not windows:
+        raise ConfigError("--window: no window index given")
+    check_writable(out)
     if checkpoint is not None:
         ck = load_checkpoint(checkpoint)
-        model, cfg = model_from_checkpoint(ck)
+        model, cfg = model_from_checkpoint(ck, checkpoint)
         setting = setting or ck.get("setting", "")
     else:
         model, cfg = ConstantVelocity(), Config()
     model.eval()
-    sources = open_sources(data, split, [dataset] if dataset else [], setting)
+    sources = open_sources(data, split, [dataset] if dataset else [], setting, verify=verify)
     if not sources:
-        raise ValueError(f"no {split!r} windows in {data}")
+        raise ConfigError(f"no {split!r} windows in {data}")
     src = sources[0]
     bad = [w for w in windows if not 0 <= w < len(src)]
     if bad:
-        raise ValueError(f"window(s) {bad} out of range: {src.name} has {len(src)} windows")
+        raise ConfigError(f"window(s) {bad} out of range: {src.name} has {len(src)} windows")
     with torch.no_grad():
         b = load_batch(src, list(windows), cfg, train=False)
         o = model(b)
@@ -68,9 +79,16 @@ def plot_windows(data: str | Path, out: str | Path, *, checkpoint: str | Path | 
         if has_pose:
             _skeletons(axes[r, 1], b, o, r, cfg)
     fig.tight_layout()
-    Path(out).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    tmp = out.with_name(f".{out.name}.tmp")
+    with writing(out):
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            fig.savefig(tmp, dpi=100, format=fmt)
+            tmp.replace(out)
+        finally:
+            plt.close(fig)
+            if tmp.exists():
+                tmp.unlink()
 
 
 def _skeletons(ax, b, o, r: int, cfg: Config) -> None:

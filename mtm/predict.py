@@ -18,8 +18,10 @@ import pyarrow.parquet as pq
 import torch
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
+from .config import ConfigError
 from .data import Batch, open_sources
 from .evaluate import batches
+from .outputs import check_writable, writing
 
 
 def to_world(b: Batch, traj: torch.Tensor) -> torch.Tensor:
@@ -31,14 +33,17 @@ def to_world(b: Batch, traj: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split: str = "test", setting: str = "",
-            datasets: Sequence[str] = (), batch_size: int = 64, scenes: bool = False) -> int:
+            datasets: Sequence[str] = (), batch_size: int = 64, scenes: bool = False, verify: bool = True) -> int:
+    """Write the predictions to ``out`` (atomically) and return their number; ``verify`` checks the shards'
+    sha256 first."""
+    check_writable(out)
     ck = load_checkpoint(checkpoint)
-    model, cfg = model_from_checkpoint(ck)
+    model, cfg = model_from_checkpoint(ck, checkpoint)
     model.eval()
     sources = open_sources(data, split, list(datasets) or ck.get("datasets", []), setting or ck.get("setting", ""),
-                           scenes=scenes)
+                           scenes=scenes, verify=verify)
     if not sources:
-        raise ValueError(f"no {split!r} {'scenes' if scenes else 'windows'} to predict in {data}")
+        raise ConfigError(f"no {split!r} {'scenes' if scenes else 'windows'} to predict in {data}")
     names = ["dataset", "split", "setting", "sequence", "ego", "start_frame", "scene_id", "fps", "pred_frames", "k",
              "best", "scores", "traj", "pose_frames", "pose_mode", "pose"]
     cols: dict[str, list] = {k: [] for k in names if scenes or k != "scene_id"}
@@ -75,8 +80,13 @@ def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split:
     types = {"traj": pa.list_(pa.float32()), "scores": pa.list_(pa.float32()), "pose": pa.list_(pa.float32())}
     table = pa.table({k: pa.array(v, type=types.get(k)) for k, v in cols.items()})
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")
-    pq.write_table(table, tmp)
-    tmp.replace(out)  # a failed run never leaves half a file at OUT
+    with writing(out):
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            pq.write_table(table, tmp)
+            tmp.replace(out)  # a failed run never leaves half a file at OUT
+        finally:
+            if tmp.exists():
+                tmp.unlink()
     return table.num_rows

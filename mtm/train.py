@@ -23,12 +23,15 @@ import torch.distributed as dist
 
 from unihumotion.schema import get_schema
 
-from .checkpoint import load_checkpoint, load_init, rng_state, save_atomic, set_rng_state
+from .checkpoint import check_state, load_checkpoint, load_init, rng_state, save_atomic, set_rng_state
 from .config import Config, ConfigError
-from .data import BatchPlan, Source, load_batch, open_sources
+from .data import BatchPlan, Source, load_batch, open_data, open_sources
 from .evaluate import evaluate_source, val_score
 from .losses import compute_loss
 from .model import MultiTransmotion
+from .outputs import check_writable_folder, writing
+
+RESUME_KEYS = ("optimizer", "step", "epoch", "pos", "best_val", "total_steps", "rng", "datasets", "setting")
 
 
 class Progress:
@@ -84,11 +87,13 @@ def _source_weights(sources: Sequence[Source], cfg: Config) -> list[float]:
 
 def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Path | None = None, resume: bool = False,
           setting: str = "", datasets: Sequence[str] = (), max_steps: int = 0, max_minutes: float = 0.0,
-          progress: bool | None = None, stop_after: int = 0, log: Any = print) -> dict[str, Any]:
+          progress: bool | None = None, stop_after: int = 0, log: Any = print, verify: bool = True) -> dict[str, Any]:
     """Train and return a summary. ``stop_after`` ends the process-level loop early without changing the schedule
-    (a simulated kill, for tests)."""
-    rank, world, device = _dist_setup()
+    (a simulated kill, for tests). ``verify`` checks the data shards' sha256 before training. The config and any
+    --init/--resume checkpoint are checked before any data is read."""
+    cfg.validate()
     out = Path(out_dir)
+    check_writable_folder(out)
     t = cfg.train
     datasets = list(datasets) or t.datasets
     setting = setting or t.setting
@@ -102,28 +107,45 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
         if not last_path.is_file():
             raise ConfigError(f"--resume: no {last_path} to resume from")
         ck = load_checkpoint(last_path)
-        cfg = Config.from_dict(ck["config"], where=str(last_path))
+        gone = [k for k in RESUME_KEYS if k not in ck]
+        if gone:
+            raise ConfigError(f"not a training checkpoint to resume from: no {gone[0]!r}", last_path)
+        counts_ok = all(type(ck[k]) is int and ck[k] >= 0 for k in ("step", "epoch", "pos", "total_steps"))
+        if not (counts_ok and isinstance(ck["best_val"], (int, float)) and isinstance(ck["setting"], str)
+                and isinstance(ck["datasets"], list) and all(isinstance(d, str) for d in ck["datasets"])):
+            raise ConfigError("not a training checkpoint to resume from: step, epoch, pos, total_steps, best_val, "
+                              "setting or datasets of the wrong type", last_path)
+        cfg = Config.from_dict(ck["config"], where=f"{last_path} config")
         t = cfg.train
         datasets, setting = ck["datasets"], ck["setting"]
+    init_ck = load_checkpoint(init) if init is not None and ck is None else None
+    rank, world, device = _dist_setup()
+    torch.manual_seed(t.seed)  # the same initial weights on every rank and every run
+    model = MultiTransmotion(cfg.model, cfg.mask).to(device)
+    if ck is not None:
+        check_state(model, ck["model"], last_path)  # strict, and before any data is read
+    if init_ck is not None:
+        missing, unexpected = load_init(model, init_ck, where=init)
+        if rank == 0:
+            log(f"init from {init}: {len(missing)} missing keys{': ' + ', '.join(missing) if missing else ''}; "
+                f"{len(unexpected)} unexpected keys{': ' + ', '.join(unexpected) if unexpected else ''}")
 
-    sources = open_sources(data, t.train_split, datasets, setting)
+    ds = open_data(data, verify)
+    sources = open_sources(ds, t.train_split, datasets, setting)
     if not sources:
         raise ConfigError(f"no {t.train_split!r} windows in {data}" + (f" for setting {setting!r}" if setting else "")
                           + (f" of {', '.join(datasets)}" if datasets else ""))
-    val_sources = open_sources(data, t.val_split, [s.dataset for s in sources], setting)
+    val_sources = open_sources(ds, t.val_split, [s.dataset for s in sources], setting)
     val_sources = [v for v in val_sources if any(v.setting == s.setting and v.dataset == s.dataset for s in sources)]
     frame_settings = {s.setting: {**s.windows.setting.to_dict()} if hasattr(s.windows, "setting") and
                       hasattr(s.windows.setting, "to_dict") else {} for s in sources}
 
-    torch.manual_seed(t.seed)  # the same initial weights on every rank and every run
-    model = MultiTransmotion(cfg.model, cfg.mask).to(device)
-    if init is not None and ck is None:
-        missing, unexpected = load_init(model, init)
-        if rank == 0:
-            log(f"init from {init}: {len(missing)} missing keys{': ' + ', '.join(missing) if missing else ''}; "
-                f"{len(unexpected)} unexpected keys{': ' + ', '.join(unexpected) if unexpected else ''}")
     opt = torch.optim.Adam(model.parameters(), lr=t.lr)
-    plan = BatchPlan([len(s) for s in sources], t.batch_size, t.seed, _source_weights(sources, cfg), rank, world)
+    weights = _source_weights(sources, cfg)
+    if sum(weights) <= 0:
+        raise ConfigError(f"train.weights give 0 to every dataset with {t.train_split!r} windows: "
+                          f"{', '.join(s.name for s in sources)}")
+    plan = BatchPlan([len(s) for s in sources], t.batch_size, t.seed, weights, rank, world)
     steps_per_epoch = len(plan)
     total = t.epochs * steps_per_epoch
     if max_steps:
@@ -131,10 +153,16 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
     step, epoch, pos, best = 0, 0, 0, math.inf
     if ck is not None:
         model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
+        try:
+            opt.load_state_dict(ck["optimizer"])
+            set_rng_state(ck["rng"])
+        except (ValueError, KeyError, TypeError, RuntimeError) as e:  # a hand-edited or foreign checkpoint
+            raise ConfigError(f"optimiser or RNG state does not fit the model: {type(e).__name__}: "
+                              f"{str(e).splitlines()[0] if str(e) else ''}", last_path) from None
         step, epoch, pos, best, total = ck["step"], ck["epoch"], ck["pos"], ck["best_val"], ck["total_steps"]
-        set_rng_state(ck["rng"])
     drop_at = int(t.lr_drop_fraction * total)
+    if ck is not None and ck.get("lr_drop_step") is not None:
+        drop_at = min(drop_at, int(ck["lr_drop_step"]))
     ddp = world > 1
     net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if ddp else model
     meta = {"datasets": [s.dataset for s in sources], "setting": setting, "sources": [s.name for s in sources],
@@ -145,17 +173,20 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
         if rank == 0:
             save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "config": cfg.to_dict(),
                          "step": step, "epoch": epoch, "pos": pos, "best_val": best, "total_steps": total,
-                         "rng": rng_state(), "world_size": world, **meta, "datasets": datasets_arg}, path)
+                         "rng": rng_state(), "world_size": world, **meta, "datasets": datasets_arg,
+                         "lr_drop_step": drop_at}, path)
 
     def logline(rec: dict[str, Any]) -> None:
         if rank == 0:
-            with open(out / "metrics.jsonl", "a") as f:
+            with writing(out / "metrics.jsonl"), open(out / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(rec) + "\n")
 
     if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
+        with writing(out):
+            out.mkdir(parents=True, exist_ok=True)
         if ck is None:
-            (out / "metrics.jsonl").write_text("")
+            with writing(out / "metrics.jsonl"):
+                (out / "metrics.jsonl").write_text("")
             log(f"training {model.num_params():,} parameters on {', '.join(s.name + f' ({len(s)})' for s in sources)}; "
                 f"{steps_per_epoch} steps/epoch, {total} steps, world {world}, device {device}")
     bar = Progress(total, sys.stderr.isatty() if progress is None else progress)
@@ -167,6 +198,8 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
         model.train()
         while pos < len(todo) and step < total:
             rng = _seed_step(t.seed, step, rank)
+            if max_minutes and world == 1 and step < drop_at and time.time() - t0 > 60 * max_minutes * t.lr_drop_fraction:
+                drop_at = step  # the time cap binds first: drop the lr at the same fraction of the minutes
             lr = t.lr * (t.lr_drop_factor if step >= drop_at else 1.0)
             for g in opt.param_groups:
                 g["lr"] = lr

@@ -203,7 +203,7 @@ def _e2e(raw: Path, out: Path, options: dict) -> None:
     convert = pytest.importorskip("unihumotion.convert")
     import unihumotion
 
-    convert.convert_dataset("amass", raw, out, options=options)
+    convert.convert_dataset("amass", raw, out, options=options, follow_symlinks=True)  # real test: a link
     table = unihumotion.open(out).tracks(dataset="amass")
     assert table.num_rows > 0
     assert set(table.column("split").to_pylist()) <= {"train", "val", "test"}

@@ -166,7 +166,7 @@ def _e2e(raw: Path, out: Path) -> None:
     convert = pytest.importorskip("unihumotion.convert")
     import unihumotion
 
-    convert.convert_dataset("h36m", raw, out)
+    convert.convert_dataset("h36m", raw, out, follow_symlinks=True)  # the real test links the shared sample
     table = unihumotion.open(out).tracks(dataset="h36m")
     assert table.num_rows > 0 and set(table.column("agent_type").to_pylist()) == {"person"}
     times = np.asarray(table.column("time").to_pylist())

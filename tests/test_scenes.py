@@ -130,7 +130,7 @@ def test_real_trajnetpp_scene_records_all_kept(tmp_path):
     raw.mkdir()
     (raw / path.name).symlink_to(path)
     out = tmp_path / "out"
-    convert_dataset("trajnetpp", raw, out)
+    convert_dataset("trajnetpp", raw, out, follow_symlinks=True)  # raw links the shared sample
     ws = unihumotion.open(out).windows("trajnetpp", "train", "trajnetpp", scenes=True)
     recs = _scene_records(path)
     assert len(ws) == len(recs) == 1017

@@ -16,11 +16,15 @@ if TYPE_CHECKING:
     from .reader import UnifiedDataset
 
 
-def open(path: str | Path) -> UnifiedDataset:  # noqa: A001 - mirrors the builtin, on purpose
-    """Open a converted dataset directory (the ``OUT`` of ``unihumotion convert``)."""
+def open(out: str | Path, verify: bool = False) -> UnifiedDataset:  # noqa: A001 - mirrors the builtin, on purpose
+    """Open a converted dataset directory (the ``OUT`` of ``unihumotion convert``).
+
+    The manifest is checked now; each shard's presence, size and row count before its split's first data is
+    returned, and with ``verify`` its sha256 as well. Any mismatch is a one-line :class:`UnihumotionError`.
+    """
     from .reader import UnifiedDataset
 
-    return UnifiedDataset(path)
+    return UnifiedDataset(out, verify=verify)
 
 
 __all__ = ["UnihumotionError", "open", "__version__"]

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -30,6 +32,10 @@ def _common_convert_options(f):
                      help="Split the sequence list into K slices (one per machine)."),
         click.option("--shard-index", type=int, default=0, show_default=True, help="Which slice to convert (0..K-1)."),
         click.option("--quiet", is_flag=True, help="No progress bar."),
+        click.option("--follow-symlinks", is_flag=True,
+                     help="Read symlinks under RAW that lead outside it (refused by default)."),
+        click.option("--lock-timeout", type=float, default=None,
+                     help="Seconds to wait while another process writes OUT (default: wait as long as it takes)."),
     ]
     for o in reversed(opts):
         f = o(f)
@@ -68,7 +74,8 @@ class ConvertGroup(click.Group):
             entry = convert_dataset(name, raw, out, fps=kw["fps"], settings=kw["settings"] or None, fmt=kw["fmt"],
                                     split=kw["split"] or None, workers=kw["workers"], overwrite=kw["overwrite"],
                                     stride=kw["stride"], max_gap=kw["max_gap"], num_shards=kw["num_shards"],
-                                    shard_index=kw["shard_index"], options=options, progress=not quiet)
+                                    shard_index=kw["shard_index"], options=options, progress=not quiet,
+                                    follow_symlinks=kw["follow_symlinks"], lock_timeout=kw["lock_timeout"])
             rows = sum(entry.frames.values())
             click.echo(f"{name}: {sum(entry.sequences.values())} sequences, {rows:,} track rows at "
                        f"{entry.target_fps:g} fps, splits {', '.join(entry.splits)} -> {out}")
@@ -270,11 +277,28 @@ def docs(check: bool, docs_dir: Path) -> None:
     click.echo("docs up to date" if check else f"wrote {docs_dir}/schema.md and {docs_dir}/datasets.md")
 
 
+_OS_HINTS = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded",
+             errno.EROFS: "read-only file system", errno.EACCES: "permission denied",
+             errno.EPERM: "operation not permitted"}
+
+
+def os_error_line(err: OSError) -> str:
+    """One line for an ``OSError``: the path(s) it names, then what went wrong."""
+    what = _OS_HINTS.get(err.errno) or (err.strerror or str(err)).strip()
+    paths = [p for p in (err.filename, err.filename2) if p is not None]
+    where = " -> ".join(os.fsdecode(p) if isinstance(p, (bytes, os.PathLike)) else str(p) for p in paths)
+    line = f"{where}: {what}" if where else what
+    return " ".join(line.split())  # one line, whatever the message held
+
+
 def main() -> None:
     try:
         cli.main(standalone_mode=False)
     except UnihumotionError as err:
         click.echo(f"error: {err}", err=True)
+        sys.exit(2)
+    except OSError as err:  # disk full, read-only target, permission denied: one line with the path
+        click.echo(f"error: {os_error_line(err)}", err=True)
         sys.exit(2)
     except click.exceptions.Abort:
         click.echo("aborted", err=True)

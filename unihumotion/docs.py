@@ -45,6 +45,8 @@ def render_schema_md() -> str:
             for d in s.datasets.values()]
     out += ["", "## Agent types", "", "| type | max plausible speed (m/s) | description |", "|---|---|---|"]
     out += [f"| `{a.name}` | {a.max_speed_mps:g} | {a.description} |" for a in s.agent_types.values()]
+    out += ["", "## Plausibility limits", "", raw["limits"]["description"], "", "| limit | value |", "|---|---|"]
+    out += [f"| `{k}` | {v:,} |" if isinstance(v, int) else f"| `{k}` | {v:,.15g} |" for k, v in vars(s.limits).items()]
     conv_names = list(s.conventions)
     out += ["", "## Unified joints and source maps", "",
             "Unified id and name as in the paper's appendix table \"Joint ID Mapping\"; each source column gives the "

@@ -363,7 +363,7 @@ def bbox3d_from_joints(joints: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     fwd = c * pts[..., 0] + s * pts[..., 1]
     side = -s * pts[..., 0] + c * pts[..., 1]
     out = np.full((len(pts), 7), np.nan)
-    ok = np.any(np.isfinite(pts[..., 0]), axis=1)
+    ok = np.any(np.isfinite(pts[..., 0]), axis=1) & np.isfinite(yaw)  # no heading: nanmin would warn on all-NaN
     if not np.any(ok):
         return out
     with np.errstate(invalid="ignore"):

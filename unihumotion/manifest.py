@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from . import __version__
 from .errors import UnihumotionError
+from .paths import check_name
 from .schema import check_version, get_schema
-from .shards import MANIFEST
+from .shards import FORMATS, MANIFEST, TRACKS_DIR, track_shard_path, window_path
 
 
 @dataclass
@@ -25,6 +28,7 @@ class ShardEntry:
     dataset: str
     split: str
     setting: str | None = None
+    size: int | None = None  # bytes; None in manifests written before schema 1.2.0 (then not checked)
 
 
 @dataclass
@@ -65,30 +69,68 @@ class Manifest:
         known = {"schema_version", "created_by", "datasets", "shards", "frame_settings"}
         for key in set(raw) - known:
             warnings.warn(f"{where}: unknown manifest key {key!r} ignored", stacklevel=2)
+        for key, kind in (("created_by", dict), ("datasets", dict), ("shards", list), ("frame_settings", dict)):
+            _expect(isinstance(raw.get(key, kind()), kind), key, f"a JSON {'array' if kind is list else 'object'}",
+                    raw.get(key), where)
         try:
             datasets = {}
             for name, d in raw.get("datasets", {}).items():
+                check_name(name, "dataset name", where)
+                _expect(isinstance(d, dict), f"datasets.{name}", "a JSON object", d, where)
                 fields = DatasetEntry.__dataclass_fields__
                 datasets[name] = DatasetEntry(**{k: v for k, v in d.items() if k in fields})
-            shards = [ShardEntry(**s) for s in raw.get("shards", [])]
+            shards = []
+            fields = ShardEntry.__dataclass_fields__
+            required = [k for k, f in fields.items() if f.default is MISSING]
+            for i, s in enumerate(raw.get("shards", [])):
+                _expect(isinstance(s, dict), f"shards[{i}]", "a JSON object", s, where)
+                missing = [k for k in required if k not in s]
+                if missing:
+                    raise UnihumotionError(f"malformed manifest: shards[{i}] lacks {', '.join(missing)}", where)
+                for key in sorted(set(s) - set(fields)):  # a later minor version may add fields
+                    warnings.warn(f"{where}: unknown shard key {key!r} ignored", stacklevel=2)
+                shards.append(ShardEntry(**{k: v for k, v in s.items() if k in fields}))
             m = cls(str(raw["schema_version"]), dict(raw.get("created_by", {})), datasets, shards,
                     dict(raw.get("frame_settings", {})))
         except TypeError as err:
             raise UnihumotionError(f"malformed manifest: {err}", where) from None
-        for s in m.shards:
+        for name, d in m.datasets.items():
+            _check_dataset_entry(name, d, where)
+        for name, fs in m.frame_settings.items():
+            _check_frame_setting(name, fs, where)
+        seen: set[str] = set()
+        for i, s in enumerate(m.shards):
+            _check_shard_entry(i, s, where)
             if s.dataset not in m.datasets:
                 raise UnihumotionError(f"shard {s.path} belongs to unknown dataset {s.dataset!r}", where)
+            if s.path in seen:
+                raise UnihumotionError(f"shard {s.path} is listed twice", where)
+            seen.add(s.path)
         return m
 
     @classmethod
     def load(cls, out: str | Path) -> Manifest:
+        """Read and check ``OUT/manifest.json``; anything malformed is one line naming it."""
         path = Path(out) / MANIFEST
         try:
-            raw = json.loads(path.read_text(encoding="utf-8"))
+            data = path.read_bytes()
         except FileNotFoundError:
             raise UnihumotionError("no manifest.json: not a converted dataset directory", out) from None
-        except (OSError, json.JSONDecodeError) as err:
-            raise UnihumotionError(f"unreadable manifest: {err}", path) from None
+        except OSError as err:
+            raise UnihumotionError(f"unreadable manifest: {err.strerror or err}", path) from None
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as err:
+            line = data[:err.start].count(b"\n") + 1
+            raise UnihumotionError(f"manifest is not UTF-8 text (bad byte at offset {err.start})", path,
+                                   line) from None
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise UnihumotionError(f"manifest is not valid JSON: {err.msg} (column {err.colno})", path,
+                                   err.lineno) from None
+        except RecursionError:
+            raise UnihumotionError("manifest is not valid JSON: nested too deeply", path) from None
         return cls.from_dict(raw, path)
 
     def to_dict(self) -> dict[str, Any]:
@@ -114,3 +156,85 @@ class Manifest:
                   setting: str | None = None) -> list[ShardEntry]:
         return [s for s in self.shards if s.kind == kind and (dataset is None or s.dataset == dataset)
                 and (split is None or s.split == split) and (setting is None or s.setting == setting)]
+
+
+# ---------------------------------------------------------------- checks of untrusted manifest values
+
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+_KINDS = ("tracks", "windows", "scenes")
+_TRACK_PART = re.compile(r"part-(\d{5,})\.[a-z0-9]+")
+
+
+def _expect(ok: bool, what: str, wanted: str, value: object, where: str | Path) -> None:
+    if not ok:
+        shown = repr(value)
+        shown = shown if len(shown) <= 60 else shown[:57] + "..."
+        raise UnihumotionError(f"malformed manifest: {what} must be {wanted}, found {shown}", where)
+
+
+def _is_int(v: object, low: int = 0) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= low
+
+
+def _is_rate(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+
+
+def _check_dataset_entry(name: str, d: DatasetEntry, where: str | Path) -> None:
+    at = f"datasets.{name}"
+    _expect(isinstance(d.converter, str), f"{at}.converter", "a string", d.converter, where)
+    _expect(isinstance(d.source_fps, list) and all(map(_is_rate, d.source_fps)), f"{at}.source_fps",
+            "a list of positive numbers", d.source_fps, where)
+    _expect(_is_rate(d.target_fps), f"{at}.target_fps", "a positive number", d.target_fps, where)
+    for key in ("splits", "settings"):
+        value = getattr(d, key)
+        _expect(isinstance(value, list), f"{at}.{key}", "a list of names", value, where)
+        for v in value:
+            check_name(v, f"{key[:-1]} name", where)
+    for key in ("sequences", "agents", "frames"):
+        value = getattr(d, key)
+        _expect(isinstance(value, dict) and all(isinstance(k, str) and _is_int(v) for k, v in value.items()),
+                f"{at}.{key}", "an object of split -> count", value, where)
+    _expect(_is_int(d.stride, 1), f"{at}.stride", "an integer >= 1", d.stride, where)
+    _expect(_is_int(d.max_gap), f"{at}.max_gap", "an integer >= 0", d.max_gap, where)
+    for key in ("options", "info"):
+        _expect(isinstance(getattr(d, key), dict), f"{at}.{key}", "a JSON object", getattr(d, key), where)
+    _expect(isinstance(d.synthetic, bool), f"{at}.synthetic", "true or false", d.synthetic, where)
+    _expect(d.format in FORMATS, f"{at}.format", " or ".join(FORMATS), d.format, where)
+
+
+def _check_frame_setting(name: str, fs: object, where: str | Path) -> None:
+    check_name(name, "setting name", where)
+    _expect(isinstance(fs, dict), f"frame_settings.{name}", "a JSON object", fs, where)
+    for key in ("obs_seconds", "pred_seconds", "fps"):
+        _expect(_is_rate(fs.get(key)), f"frame_settings.{name}.{key}", "a positive number", fs.get(key), where)
+    for key in ("obs_frames", "pred_frames"):
+        _expect(_is_int(fs.get(key), 1), f"frame_settings.{name}.{key}", "an integer >= 1", fs.get(key), where)
+
+
+def _check_shard_entry(i: int, s: ShardEntry, where: str | Path) -> None:
+    """Types, names, and the path: exactly the one the project writes for this shard (``shards.py``)."""
+    at = f"shards[{i}]"
+    _expect(isinstance(s.path, str), f"{at}.path", "a string", s.path, where)
+    if os.path.isabs(s.path) or s.path.startswith(("/", "\\")) or ".." in re.split(r"[/\\]", s.path):
+        raise UnihumotionError(f"shard path {s.path!r} escapes OUT (absolute or with '..'); refusing to touch it",
+                               where)
+    _expect(_is_int(s.rows), f"{at}.rows", "an integer >= 0", s.rows, where)
+    _expect(s.size is None or _is_int(s.size), f"{at}.size", "an integer >= 0 (bytes)", s.size, where)
+    _expect(isinstance(s.sha256, str) and bool(_SHA256.fullmatch(s.sha256)), f"{at}.sha256",
+            "64 lowercase hex digits", s.sha256, where)
+    _expect(s.kind in _KINDS, f"{at}.kind", " or ".join(_KINDS), s.kind, where)
+    _expect(s.format in (FORMATS if s.kind == "tracks" else ("parquet",)), f"{at}.format",
+            " or ".join(FORMATS) if s.kind == "tracks" else "parquet", s.format, where)
+    check_name(s.dataset, "dataset name", where)
+    check_name(s.split, "split name", where)
+    if s.kind == "tracks":
+        _expect(s.setting is None, f"{at}.setting", "null for a track shard", s.setting, where)
+        part = _TRACK_PART.fullmatch(s.path.rsplit("/", 1)[-1]) if s.path.startswith(f"{TRACKS_DIR}/") else None
+        expected = track_shard_path(s.dataset, s.split, int(part.group(1)) if part else 0, s.format)
+    else:
+        check_name(s.setting, "setting name", where)
+        expected = window_path(s.dataset, s.split, s.setting, s.kind)
+    if s.path != expected:
+        raise UnihumotionError(f"shard path {s.path!r} is not where this {s.kind} file belongs "
+                               f"({expected!r}); refusing to touch it", where)

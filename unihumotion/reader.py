@@ -2,6 +2,10 @@
 
 Tracks come back as Arrow tables or pandas frames; windows as dense numpy arrays (ego first, then every other
 agent present in the window), sliced from per-sequence dense arrays that are built once per split and cached.
+
+Nothing read is trusted: the manifest is checked on open (types, names, shard paths), and before the first data
+of a (dataset, split) is returned, every shard of it is checked to lie inside OUT, exist, have the size and (from
+the Parquet footer) the row count and columns the manifest says; ``verify=True`` also checks each one's sha256.
 """
 
 from __future__ import annotations
@@ -12,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from .errors import UnihumotionError
-from .manifest import Manifest
+from .manifest import Manifest, ShardEntry
+from .paths import inside
 from .schema import FrameSetting, exact_fps, get_schema
-from .shards import read_track_shard
+from .shards import MANIFEST, read_parquet_footer, read_track_shard, read_window_table, sha256_file
 from .tables import DenseSequence, table_to_dense
 
 MODEL_MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
@@ -54,9 +58,11 @@ class WindowSet:
     A batch is then a handful of vectorised gathers, whatever sequences its windows come from.
     """
 
-    def __init__(self, ds: UnifiedDataset, dataset: str, split: str, setting: FrameSetting, index: pa.Table):
+    def __init__(self, ds: UnifiedDataset, dataset: str, split: str, setting: FrameSetting, index: pa.Table,
+                 where: Path | None = None):
         self._ds, self.dataset, self.split, self.setting = ds, dataset, split, setting
         self.index = index
+        self._where = where
         self.step = setting.step_at(exact_fps(ds.manifest.datasets[dataset].target_fps))
         self.length = setting.obs_frames + setting.pred_frames
         self._seq = index.column("sequence").to_numpy(zero_copy_only=False)
@@ -73,7 +79,8 @@ class WindowSet:
                                     columns=["dataset", "split", "sequence", "agent", "agent_type", "frame", "time",
                                              *modalities])
             self._packed = (modalities, _Packed(table_to_dense(table, list(modalities)), modalities,
-                                                self._seq, self._ego, self._start, self.length, self.step))
+                                                self._seq, self._ego, self._start, self.length, self.step,
+                                                self._where))
         return self._packed[1]
 
     def batch(self, indices, modalities: tuple[str, ...] | list[str] = MODEL_MODALITIES,
@@ -144,7 +151,7 @@ class _Packed:
     """Every dense sequence of a split laid end to end, and the agents present in every window."""
 
     def __init__(self, dense: list[DenseSequence], modalities: tuple[str, ...], seq: np.ndarray, ego: np.ndarray,
-                 start: np.ndarray, length: int, step: int):
+                 start: np.ndarray, length: int, step: int, where: Path | None = None):
         schema = get_schema()
         n_agents = [len(d.agents) for d in dense]
         n_cells = [len(d.agents) * len(d.frames) for d in dense]
@@ -166,12 +173,19 @@ class _Packed:
         bounds = np.flatnonzero(seq[order][1:] != seq[order][:-1]) + 1
         t = np.arange(length) * step
         for group in np.split(order, bounds) if len(order) else []:
-            k = by_name[seq[group[0]]]
+            k = by_name.get(seq[group[0]])
+            if k is None:
+                raise UnihumotionError(f"windows name sequence {seq[group[0]]!r}, which the tracks do not have: "
+                                       "run `unihumotion validate`", where)
             d = dense[k]
             rel = start[group] - d.frames[0]
+            ego_row = np.searchsorted(d.agents, ego[group])
+            outside = (rel < 0) | (rel + t[-1] >= len(d.frames)) | (ego_row >= len(d.agents))
+            if outside.any() or (d.agents[ego_row] != ego[group]).any():
+                raise UnihumotionError(f"windows of sequence {seq[group[0]]!r} name frames or an ego its tracks do "
+                                       "not have: run `unihumotion validate`", where)
             self.window_offset[group] = rel
             here = d.row[:, rel[:, None] + t[None, :]].any(axis=2)  # (A_s, W_s): agent has a row in the window
-            ego_row = np.searchsorted(d.agents, ego[group])
             here[ego_row, np.arange(len(group))] = False
             for w, g in enumerate(group):
                 lists[g] = np.concatenate([[ego_row[w]], np.flatnonzero(here[:, w])]) + agent_start[k]
@@ -182,11 +196,38 @@ class _Packed:
 
 
 class UnifiedDataset:
-    """A converted dataset directory: the manifest, the track shards and the window indexes."""
+    """A converted dataset directory: the manifest, the track shards and the window indexes.
 
-    def __init__(self, path: str | Path):
+    ``verify`` adds a sha256 check of every shard to the cheap checks made before a split's first data is
+    returned (see the module docstring); a mismatch is one line naming the file.
+    """
+
+    def __init__(self, path: str | Path, verify: bool = False):
         self.path = Path(path)
+        self.verify = verify
         self.manifest = Manifest.load(self.path)
+        self._checked: set[tuple[str, str]] = set()
+
+    def check(self, dataset: str | None = None, split: str | None = None) -> None:
+        """Run now the checks reading makes on first access (every split, unless narrowed)."""
+        if dataset is not None:
+            self._entry(dataset)
+        for key in sorted({(s.dataset, s.split) for s in self.manifest.shards
+                           if dataset in (None, s.dataset) and split in (None, s.split)}):
+            self._check_split(*key)
+
+    def _check_split(self, dataset: str, split: str) -> None:
+        if (dataset, split) in self._checked:
+            return
+        for s in self.manifest.shards:
+            if s.dataset == dataset and s.split == split:
+                check_shard(self.path, s, self.verify)
+        self._checked.add((dataset, split))
+
+    def _shard_path(self, s: ShardEntry) -> Path:
+        """The checked path of a shard of the manifest (its split checked first)."""
+        self._check_split(s.dataset, s.split)
+        return inside(self.path, s.path, "shard path", self.path / MANIFEST)
 
     @property
     def datasets(self) -> list[str]:
@@ -223,7 +264,17 @@ class UnifiedDataset:
         schema = get_schema().track_arrow_schema()
         if not shards:
             return schema.empty_table() if columns is None else schema.empty_table().select(columns)
-        return pa.concat_tables([read_track_shard(self.path / s.path, columns) for s in shards])
+        tables = []
+        for s in shards:
+            path = self._shard_path(s)
+            table = read_track_shard(path, columns)
+            _check_rows(self.path, s, path, table.num_rows)
+            tables.append(table)
+        try:
+            return pa.concat_tables(tables)
+        except pa.ArrowException as err:
+            raise UnihumotionError(f"track shards of different columns: {' '.join(str(err).split())}; "
+                                   f"run `unihumotion validate {self.path}`", self.path) from None
 
     def tracks_df(self, dataset: str | None = None, split: str | None = None,
                   columns: list[str] | None = None) -> pd.DataFrame:
@@ -246,8 +297,56 @@ class UnifiedDataset:
                 raise UnihumotionError(
                     f"no {setting!r} windows for {dataset}/{split} (have: {have}); build them with "
                     f"`unihumotion windows {self.path} --setting {setting}`", self.path)
-        return WindowSet(self, dataset, split, self.frame_setting(setting), pq.read_table(self.path / shard[0].path))
+        path = self._shard_path(shard[0])
+        table = read_window_table(path)
+        _check_rows(self.path, shard[0], path, table.num_rows)
+        want = get_schema().scene_arrow_schema() if scenes else get_schema().window_arrow_schema()
+        if not table.schema.equals(want, check_metadata=False):
+            raise UnihumotionError(f"columns differ from the window schema: {table.schema.names}; "
+                                   f"run `unihumotion validate {self.path}`", path)
+        return WindowSet(self, dataset, split, self.frame_setting(setting), table, path)
 
     def scene_settings(self, dataset: str, split: str) -> list[str]:
         """Frame settings for which the source defined its own benchmark scenes (see :meth:`windows`)."""
         return sorted({s.setting for s in self.manifest.shards_of("scenes", dataset, split)})
+
+
+def check_shard(out: str | Path, s: ShardEntry, verify: bool = False) -> Path:
+    """Check one shard of OUT's manifest before use: inside OUT, present, its size, and for Parquet the footer's
+    row count and columns; with ``verify`` its sha256 too. Returns its path; a problem is one line naming it."""
+    out = Path(out)
+    path = inside(out, s.path, "shard path", out / MANIFEST)
+    hint = f"run `unihumotion validate {out}`"
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise UnihumotionError(f"listed in the manifest but missing; {hint}", path) from None
+    except OSError as err:
+        raise UnihumotionError(f"cannot read: {err.strerror or err}", path) from None
+    if not path.is_file():
+        raise UnihumotionError(f"listed in the manifest but not a file; {hint}", path)
+    if s.size is not None and size != s.size:
+        raise UnihumotionError(f"{size} bytes, the manifest says {s.size}: the file changed; {hint}", path)
+    if s.format == "parquet":
+        rows, found = read_parquet_footer(path)
+        schema = get_schema()
+        want = {"tracks": schema.track_arrow_schema, "windows": schema.window_arrow_schema,
+                "scenes": schema.scene_arrow_schema}[s.kind]()
+        if not found.equals(want, check_metadata=False):
+            raise UnihumotionError(f"columns differ from the {s.kind} schema: {found.names}; {hint}", path)
+        _check_rows(out, s, path, rows)
+    if verify:
+        try:
+            digest = sha256_file(path)
+        except OSError as err:
+            raise UnihumotionError(f"cannot read: {err.strerror or err}", path) from None
+        if digest != s.sha256:
+            raise UnihumotionError(f"sha256 mismatch (file {digest[:12]}..., manifest {s.sha256[:12]}...): the file "
+                                   f"changed; {hint}", path)
+    return path
+
+
+def _check_rows(out: Path, s: ShardEntry, path: Path, rows: int) -> None:
+    if rows != s.rows:
+        raise UnihumotionError(f"{rows} rows, the manifest says {s.rows}: the file changed; "
+                               f"run `unihumotion validate {out}`", path)

@@ -6,6 +6,7 @@ this module only turns that file into typed, validated objects.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -158,6 +159,26 @@ class AgentType:
 
 
 @dataclass(frozen=True)
+class Limits:
+    """Plausibility limits of raw values (the schema's ``limits``): conversions refuse anything beyond them."""
+
+    max_abs_metres: float
+    max_abs_pixels: float
+    max_frame: int
+    max_sequence_frames: int
+    max_id: int
+    min_source_fps: float
+    max_source_fps: float
+
+    def for_unit(self, unit: str) -> float | None:
+        """The largest plausible magnitude of a value in ``unit``: metres (and a box's yaw in rad), pixels, or 1
+        for unitless values such as visibility; None for a unit without a limit (then only finiteness counts)."""
+        base = unit.split()[0] if unit.strip() else ""
+        return {"m": self.max_abs_metres, "rad": self.max_abs_metres, "px": self.max_abs_pixels,
+                "1": 1.0}.get(base)
+
+
+@dataclass(frozen=True)
 class Schema:
     version: str
     raw: dict[str, Any] = field(repr=False)
@@ -173,6 +194,7 @@ class Schema:
     scene_columns: tuple[tuple[str, str], ...]
     max_fps: int
     table1_order: tuple[str, ...]
+    limits: Limits
 
     @property
     def major(self) -> int:
@@ -201,6 +223,10 @@ class Schema:
 
     def dataset(self, name: str) -> DatasetSpec | None:
         return self.datasets.get(name)
+
+    def value_limit(self, modality: str) -> float | None:
+        """The largest plausible magnitude of a value of ``modality`` (from its unit and the schema's limits)."""
+        return self.limits.for_unit(self.modality(modality).unit)
 
     def track_arrow_schema(self) -> pa.Schema:
         fields = [pa.field(n, _ARROW_TYPES[t], nullable=False) for n, t in self.key_columns]
@@ -275,9 +301,27 @@ def _build(raw: dict[str, Any], origin: str) -> Schema:
             scene_columns=tuple((c["name"], c["dtype"]) for c in raw.get("scene_columns", ())),
             max_fps=int(raw["max_fps"]),
             table1_order=tuple(raw.get("table1_order", datasets)),
+            limits=_limits(raw["limits"], origin),
         )
     except (KeyError, TypeError, ValueError) as err:
         raise UnihumotionError(f"malformed schema file: {err!r}", origin) from None
+
+
+def _limits(raw: dict[str, Any], origin: str) -> Limits:
+    """The ``limits`` object: every limit a positive number, ids and frames whole numbers that fit int64."""
+    names = [f.name for f in dataclasses.fields(Limits)]
+    for name in names:
+        v = raw[name]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 2**63:
+            raise UnihumotionError(f"limits.{name} must be a positive number below 2**63, got {v!r}", origin)
+    ints = ("max_frame", "max_sequence_frames", "max_id")
+    return Limits(**{n: int(raw[n]) if n in ints else float(raw[n]) for n in names})
+
+
+@cache
+def limits() -> Limits:
+    """The plausibility limits of the schema this version of the code writes."""
+    return get_schema().limits
 
 
 @cache

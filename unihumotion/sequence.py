@@ -34,10 +34,14 @@ class AgentTrack:
 
     def __post_init__(self) -> None:
         schema = get_schema()
-        self.frames = np.asarray(self.frames, dtype=np.int64)
+        lim = schema.limits
+        if isinstance(self.agent, bool) or not isinstance(self.agent, (int, np.integer)) \
+                or not -lim.max_id <= self.agent <= lim.max_id:
+            raise UnihumotionError(f"agent id {self.agent!r} is not an integer within +-{lim.max_id} (the schema's "
+                                   "limit)")
+        self.agent = int(self.agent)
+        self.frames = _frame_indices(self.frames, self.agent, lim.max_frame)
         t = len(self.frames)
-        if self.frames.ndim != 1:
-            raise UnihumotionError(f"agent {self.agent}: frames must be one-dimensional")
         if t > 1 and not np.all(np.diff(self.frames) > 0):
             raise UnihumotionError(f"agent {self.agent}: frames must be strictly increasing")
         if self.agent_type not in schema.agent_types:
@@ -45,12 +49,17 @@ class AgentTrack:
         flat: dict[str, np.ndarray] = {}
         for name, values in self.data.items():
             mod = schema.modality(name)
-            arr = np.asarray(values, dtype=np.float32)
+            try:
+                arr = np.asarray(values, dtype=np.float64)
+            except (TypeError, ValueError, OverflowError):
+                raise UnihumotionError(f"agent {self.agent}: {name} values are not numbers") from None
             if arr.shape[:1] != (t,) or int(np.prod(arr.shape[1:])) != mod.size:
                 raise UnihumotionError(
                     f"agent {self.agent}: {name} has shape {arr.shape}, expected ({t}, {', '.join(map(str, mod.shape))})"
                 )
-            flat[name] = arr.reshape(t, mod.size)
+            arr = arr.reshape(t, mod.size)
+            _check_limit(arr, schema.value_limit(name), self, name, mod.unit)
+            flat[name] = arr.astype(np.float32)  # within the limits: no overflow to inf
         self.data = flat
         for name, arr in flat.items():
             mask = self.present.get(name)
@@ -58,6 +67,36 @@ class AgentTrack:
             if mask.shape != (t,):
                 raise UnihumotionError(f"agent {self.agent}: present[{name!r}] must have shape ({t},)")
             self.present[name] = mask
+
+
+def _frame_indices(frames: object, agent: int, max_frame: int) -> np.ndarray:
+    """Source sample indices as int64, refused unless whole numbers within 0..max_frame (checked before the cast,
+    so a huge or fractional value is named, never wrapped or truncated)."""
+    arr = np.asarray(frames)
+    if arr.ndim != 1:
+        raise UnihumotionError(f"agent {agent}: frames must be one-dimensional")
+    if len(arr) == 0:
+        return arr.astype(np.int64)
+    if arr.dtype.kind not in "iuf":
+        raise UnihumotionError(f"agent {agent}: frames must be integers within 0..{max_frame}")
+    with np.errstate(invalid="ignore"):
+        bad = ~((arr >= 0) & (arr <= max_frame)) | (arr != np.floor(arr) if arr.dtype.kind == "f" else False)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise UnihumotionError(f"agent {agent}: source frame {arr[k].item()!r} is not an integer within 0..{max_frame:,} "
+                               "(the schema's limit)")
+    return arr.astype(np.int64)
+
+
+def _check_limit(values: np.ndarray, limit: float | None, track: AgentTrack, name: str, unit: str) -> None:
+    """Refuse an infinite value, or one beyond ``+-limit`` (NaN means missing and passes), naming agent and frame."""
+    bad = np.isinf(values) if limit is None else np.isinf(values) | (np.abs(values) > limit)
+    if np.any(bad):
+        k = int(np.argmax(bad.any(axis=1)))
+        v = float(values[k][bad[k]][0])
+        bound = "finite" if limit is None else f"finite and within +-{limit:g} {unit}"
+        raise UnihumotionError(f"agent {track.agent}: {name} value {v:g} at source frame {int(track.frames[k])} "
+                               f"must be {bound} (the schema's limit)")
 
 
 @dataclass(frozen=True)
@@ -89,9 +128,16 @@ class Sequence:
     scenes: list[SourceScene] = field(default_factory=list)
     """Benchmark scenes defined by the source; they become ``SETTING.scenes.parquet`` for each frame setting at the
     source rate whose window length equals theirs."""
+    source: str | None = None
+    """The raw file the sequence was read from, named by errors of the checks made after reading (every
+    :meth:`converters.base.Converter.read` sets it)."""
 
     def __post_init__(self) -> None:
         self.source_fps = exact_fps(self.source_fps, f"sequence {self.name}: source fps")
+        lim = get_schema().limits
+        if not lim.min_source_fps <= self.source_fps <= lim.max_source_fps:
+            raise UnihumotionError(f"sequence {self.name}: source fps {float(self.source_fps):g} outside "
+                                   f"{lim.min_source_fps:g}..{lim.max_source_fps:g} (the schema's limit)")
         ids = [a.agent for a in self.agents]
         if len(set(ids)) != len(ids):
             raise UnihumotionError(f"sequence {self.name}: agent ids are not unique")
@@ -106,7 +152,10 @@ def tracks_from_points(agent: np.ndarray, frame: np.ndarray, traj: np.ndarray, a
     """
     from .errors import FormatError
 
-    agent, frame = np.asarray(agent, np.int64), np.asarray(frame, np.int64)
+    try:
+        agent, frame = np.asarray(agent, np.int64), np.asarray(frame, np.int64)
+    except OverflowError:
+        raise FormatError("an agent id or frame does not fit in 64 bits", path) from None
     traj = np.asarray(traj, np.float64)
     order = np.lexsort((frame, agent))
     agent, frame, traj = agent[order], frame[order], traj[order]

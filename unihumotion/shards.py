@@ -8,10 +8,12 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .errors import UnihumotionError
+from .paths import check_name
 from .schema import get_schema
 from .tables import DenseSequence, dense_to_table, table_to_dense
 
@@ -22,11 +24,17 @@ FORMATS = {"parquet": ".parquet", "hdf5": ".h5"}
 
 
 def track_shard_path(dataset: str, split: str, part: int, fmt: str) -> str:
+    """Where part ``part`` of the tracks of one (dataset, split) lives; names must pass ``paths.check_name``."""
+    check_name(dataset, "dataset name")
+    check_name(split, "split name")
     return f"{TRACKS_DIR}/{dataset}/{split}/part-{part:05d}{FORMATS[fmt]}"
 
 
 def window_path(dataset: str, split: str, setting: str, kind: str = "windows") -> str:
     """Where the windows (or, with kind "scenes", the source's benchmark scenes) of one frame setting live."""
+    check_name(dataset, "dataset name")
+    check_name(split, "split name")
+    check_name(setting, "setting name")
     suffix = ".scenes.parquet" if kind == "scenes" else ".parquet"
     return f"{WINDOWS_DIR}/{dataset}/{split}/{setting}{suffix}"
 
@@ -110,13 +118,46 @@ class TrackShardWriter:
 
 
 _H5_OPTS = {"track_times": False}
+_H5_NAME = "unihumotion.name"
+
+
+def h5_group_name(name: str) -> str:
+    """The HDF5 group name of a dataset, split or sequence name: ``%`` and ``/`` (which would nest groups) and NUL
+    are percent-encoded, ``.`` becomes ``%2E`` and the empty name ``%``; every other name is kept as it is.
+    Injective, so distinct names never share a group; the exact name is also stored in the group's
+    ``unihumotion.name`` attribute, which is what the reader uses."""
+    if name == "":
+        return "%"
+    if name == ".":
+        return "%2E"
+    return name.replace("%", "%25").replace("/", "%2F").replace("\x00", "%00")
+
+
+def _h5_child(parent, name: str):
+    """The group for ``name`` under ``parent`` (created in insertion order, tagged with the exact name)."""
+    key = h5_group_name(name)
+    if key in parent:
+        return parent[key]
+    grp = parent.create_group(key, track_order=True)
+    # a text attribute; HDF5 strings cannot hold NUL, so such a name is stored as its UTF-8 bytes
+    grp.attrs[_H5_NAME] = np.frombuffer(name.encode("utf-8"), np.uint8) if "\x00" in name else name
+    return grp
+
+
+def _h5_name(grp, key: str) -> str:
+    """The exact name of a group written by :func:`write_dense_h5` (files without the attribute: the key)."""
+    name = grp.attrs.get(_H5_NAME, key)
+    if isinstance(name, np.ndarray):
+        name = name.astype(np.uint8).tobytes()
+    return name.decode("utf-8") if isinstance(name, bytes) else str(name)
 
 
 def write_dense_h5(h5, d: DenseSequence) -> None:
-    """One sequence as ``/<dataset>/<split>/<sequence>/<array>`` datasets (A agents x F frames)."""
+    """One sequence as ``/<dataset>/<split>/<sequence>/<array>`` datasets (A agents x F frames); group names
+    go through :func:`h5_group_name` so any name (``S1/walking_1``) is one group, read back exactly."""
     import h5py
 
-    grp = h5.require_group(d.dataset).require_group(d.split).create_group(d.sequence, track_order=True)
+    grp = _h5_child(_h5_child(_h5_child(h5, d.dataset), d.split), d.sequence)
     grp.create_dataset("agent", data=d.agents, **_H5_OPTS)
     grp.create_dataset("agent_type", data=d.agent_types.astype(object), dtype=h5py.string_dtype(), **_H5_OPTS)
     grp.create_dataset("frame", data=d.frames, **_H5_OPTS)
@@ -144,10 +185,12 @@ def read_dense_h5(path: Path) -> list[DenseSequence]:
                         a, f = g["row_present"].shape
                         data = {m: g[m][()].reshape(a, f, -1) for m in schema.modalities if m in g}
                         present = {m: g[f"{m}_present"][()] for m in data}
-                        out.append(DenseSequence(dataset, split, seq_name, g["agent"][()], g["agent_type"].asstr()[()],
+                        names = (_h5_name(h5[dataset], dataset), _h5_name(h5[dataset][split], split),
+                                 _h5_name(g, seq_name))
+                        out.append(DenseSequence(*names, g["agent"][()], g["agent_type"].asstr()[()],
                                                  g["frame"][()], g["time"][()], g["row_present"][()], data, present))
-    except (OSError, KeyError) as err:
-        raise UnihumotionError(f"cannot read HDF5 shard: {err}", path) from None
+    except (OSError, KeyError, ValueError, TypeError, AttributeError) as err:  # h5py's errors for damaged files
+        raise UnihumotionError(f"cannot read HDF5 shard: {_one_line(err)}", path) from None
     return out
 
 
@@ -158,9 +201,31 @@ def read_track_shard(path: Path, columns: list[str] | None = None) -> pa.Table:
         if path.suffix == ".parquet":
             return pq.read_table(path, columns=columns)
         table = dense_to_table(read_dense_h5(path))
-    except (OSError, pa.ArrowInvalid) as err:
-        raise UnihumotionError(f"cannot read shard: {err}", path) from None
-    return table.select(columns) if columns else table
+        return table.select(columns) if columns else table
+    except (OSError, pa.ArrowException, ValueError, IndexError) as err:  # a damaged or foreign file
+        raise UnihumotionError(f"cannot read shard: {_one_line(err)}", path) from None
+
+
+def read_window_table(path: Path) -> pa.Table:
+    """A window (or scene) index file as an Arrow table; a damaged file is the project's one-line error."""
+    try:
+        return pq.read_table(path)
+    except (OSError, pa.ArrowException, ValueError) as err:
+        raise UnihumotionError(f"cannot read window file: {_one_line(err)}", path) from None
+
+
+def read_parquet_footer(path: Path) -> tuple[int, pa.Schema]:
+    """Row count and Arrow schema from a Parquet footer, without reading any data page."""
+    try:
+        meta = pq.read_metadata(path)
+        return meta.num_rows, meta.schema.to_arrow_schema()
+    except (OSError, pa.ArrowException, ValueError) as err:
+        raise UnihumotionError(f"cannot read Parquet footer: {_one_line(err)}", path) from None
+
+
+def _one_line(err: BaseException) -> str:
+    """A library's message squeezed onto one line (some span several)."""
+    return " ".join(str(err).split()) or type(err).__name__
 
 
 def write_parquet_atomic(table: pa.Table, path: Path) -> None:

@@ -12,8 +12,9 @@ from fractions import Fraction
 import numpy as np
 import pyarrow as pa
 
+from .errors import FormatError
 from .resample import resample_agent
-from .schema import get_schema
+from .schema import fps_label, get_schema
 from .sequence import Sequence
 
 
@@ -33,8 +34,13 @@ def fixed_list(values: np.ndarray, present: np.ndarray) -> pa.FixedSizeListArray
 
 
 def sequence_table(seq: Sequence, target_fps: Fraction, max_gap: int = 2) -> pa.Table:
-    """All rows of one sequence at ``target_fps``, sorted by (agent, frame)."""
+    """All rows of one sequence at ``target_fps``, sorted by (agent, frame).
+
+    A sequence spanning more than the schema's ``max_sequence_frames`` at ``target_fps`` is refused (naming its
+    raw file) before anything is resampled, so a stray frame number cannot ask for an absurd allocation.
+    """
     schema = get_schema()
+    check_span(seq, target_fps)
     arrow_schema = schema.track_arrow_schema()
     cols: dict[str, list] = {m: [] for m in schema.modalities}
     pres: dict[str, list] = {m: [] for m in schema.modalities}
@@ -69,6 +75,20 @@ def sequence_table(seq: Sequence, target_fps: Fraction, max_gap: int = 2) -> pa.
     for name in schema.modalities:
         arrays.append(fixed_list(np.concatenate(cols[name]), np.concatenate(pres[name])))
     return pa.Table.from_arrays(arrays, schema=arrow_schema)
+
+
+def check_span(seq: Sequence, target_fps: Fraction) -> None:
+    """Refuse a sequence whose first to last source frame covers more than ``max_sequence_frames`` track frames."""
+    limit = get_schema().limits.max_sequence_frames
+    tracks = [a.frames for a in seq.agents if len(a.frames)]
+    if not tracks:
+        return
+    first, last = min(int(f[0]) for f in tracks), max(int(f[-1]) for f in tracks)
+    span = Fraction(last - first) * Fraction(target_fps) / Fraction(seq.source_fps)
+    if span > limit:
+        raise FormatError(f"sequence {seq.name!r} spans source frames {first}..{last}, {float(span):.4g} frames at "
+                          f"{fps_label(target_fps)} fps: more than the schema's limit of {limit:,}",
+                          seq.source or None)
 
 
 @dataclass

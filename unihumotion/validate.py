@@ -8,13 +8,21 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from .errors import UnihumotionError
 from .joints import bone_lengths
 from .manifest import Manifest
+from .paths import inside
 from .schema import exact_fps, get_schema
-from .shards import TRACKS_DIR, WINDOWS_DIR, read_track_shard, sha256_file
+from .shards import (
+    MANIFEST,
+    TRACKS_DIR,
+    WINDOWS_DIR,
+    read_parquet_footer,
+    read_track_shard,
+    read_window_table,
+    sha256_file,
+)
 from .tables import RowLookup, frame_times
 from .windows import ego_on_every_frame
 
@@ -50,34 +58,50 @@ def validate(out: str | Path, physics: bool = True, progress=None) -> Report:
         for f in sorted((out / sub).rglob("*")) if (out / sub).exists() else []:
             if f.is_file() and str(f.relative_to(out)) not in listed:
                 rep.warn(str(f.relative_to(out)), "file not listed in manifest.json")
-    shards = manifest.shards
-    lookups: dict[tuple[str, str], RowLookup] = {}  # trajectory rows per (dataset, split), for the window checks
+    shards = sorted(manifest.shards, key=lambda s: s.kind != "tracks")  # tracks first: the window checks use them
+    lookups: dict[tuple[str, str], RowLookup | None] = {}  # trajectory rows per (dataset, split), for windows
+    bad: set[str] = set()  # shards already reported: the window checks do not read them again
     for i, s in enumerate(shards):
         if progress:
             progress(i, len(shards))
-        path = out / s.path
-        if not path.exists():
-            rep.error(s.path, "listed in the manifest but missing")
-            continue
-        digest = sha256_file(path)
-        if digest != s.sha256:
-            rep.error(s.path, f"sha256 mismatch (file {digest[:12]}..., manifest {s.sha256[:12]}...): the file changed")
-            continue
+        n_errors = len(rep.errors)
         try:
-            if s.kind == "tracks":
-                _check_tracks(rep, manifest, s, path, expected, physics)
+            path = inside(out, s.path, "shard path")
+            if not path.is_file():
+                rep.error(s.path, "listed in the manifest but missing" if not path.exists() else "not a file")
             else:
-                _check_windows(rep, out, manifest, s, path, lookups)
+                digest = sha256_file(path)
+                size = path.stat().st_size
+                if digest != s.sha256:
+                    rep.error(s.path, f"sha256 mismatch (file {digest[:12]}..., manifest {s.sha256[:12]}...)"
+                              + (f", {size} bytes where the manifest says {s.size}" if s.size not in (None, size)
+                                 else "") + ": the file changed")
+                else:
+                    if s.size is not None and size != s.size:
+                        rep.error(s.path, f"{size} bytes, the manifest says {s.size}")
+                    if s.kind == "tracks":
+                        _check_tracks(rep, manifest, s, path, expected, physics)
+                    else:
+                        _check_windows(rep, out, manifest, s, path, lookups, bad)
         except UnihumotionError as err:
-            rep.error(s.path, str(err))
+            rep.error(s.path, _strip_where(err, s.path))
+        except OSError as err:
+            rep.error(s.path, f"cannot read: {err.strerror or err}")
+        if len(rep.errors) > n_errors:
+            bad.add(s.path)
         rep.checked[s.kind] = rep.checked.get(s.kind, 0) + 1
     return rep
+
+
+def _strip_where(err: UnihumotionError, rel: str) -> str:
+    """The error's message without its file when that is the shard already named at the start of the line."""
+    return err.message if err.path is not None and Path(err.path).as_posix().endswith(rel) else str(err)
 
 
 def _check_tracks(rep: Report, manifest: Manifest, s, path: Path, expected: pa.Schema, physics: bool) -> None:
     schema = get_schema()
     if s.format == "parquet":
-        found = pq.read_schema(path)
+        _, found = read_parquet_footer(path)
         if not found.equals(expected, check_metadata=False):
             rep.error(s.path, f"columns differ from schema {schema.version}: {found.names}")
             return
@@ -183,9 +207,9 @@ def _check_bones(rep: Report, s, pose3d, seq, agent, tolerance: float) -> None:
 
 
 def _check_windows(rep: Report, out: Path, manifest: Manifest, s, path: Path,
-                   lookups: dict[tuple[str, str], RowLookup]) -> None:
+                   lookups: dict[tuple[str, str], RowLookup | None], bad: set[str]) -> None:
     schema = get_schema()
-    table = pq.read_table(path)
+    table = read_window_table(path)
     scenes = s.kind == "scenes"
     want = schema.scene_arrow_schema() if scenes else schema.window_arrow_schema()
     if not table.schema.equals(want, check_metadata=False):
@@ -208,11 +232,21 @@ def _check_windows(rep: Report, out: Path, manifest: Manifest, s, path: Path,
     length = fs_raw["obs_frames"] + fs_raw["pred_frames"]
     key = (s.dataset, s.split)
     if key not in lookups:  # one read of the tracks per split, whatever number of settings and scene tables
-        tracks = pa.concat_tables([read_track_shard(out / t.path, ["sequence", "agent", "frame", "traj"])
-                                   for t in manifest.shards_of("tracks", s.dataset, s.split)])
-        lookups[key] = RowLookup(tracks["sequence"].to_numpy(zero_copy_only=False), tracks["agent"].to_numpy(),
-                                 tracks["frame"].to_numpy(), tracks["traj"].is_valid().to_numpy(zero_copy_only=False))
+        track_shards = manifest.shards_of("tracks", s.dataset, s.split)
+        if any(t.path in bad for t in track_shards):
+            lookups[key] = None  # a track shard of this split is already reported: no ego check against it
+        elif not track_shards:
+            raise UnihumotionError(f"no track shards for {s.dataset}/{s.split} in the manifest")
+        else:
+            tracks = pa.concat_tables([read_track_shard(inside(out, t.path, "shard path", out / MANIFEST),
+                                                        ["sequence", "agent", "frame", "traj"])
+                                       for t in track_shards])
+            lookups[key] = RowLookup(tracks["sequence"].to_numpy(zero_copy_only=False), tracks["agent"].to_numpy(),
+                                     tracks["frame"].to_numpy(),
+                                     tracks["traj"].is_valid().to_numpy(zero_copy_only=False))
     lookup = lookups[key]
+    if lookup is None:
+        return
     ok = ego_on_every_frame(lookup, table["sequence"].to_numpy(zero_copy_only=False), table["ego"].to_numpy(),
                             table["start_frame"].to_numpy(), length, step)
     if not ok.all():

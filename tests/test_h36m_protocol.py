@@ -1,0 +1,148 @@
+"""Human3.6M pose-forecasting protocol (HRI): local root-relative MPJPE on the 22 joints, the world error beside it,
+HRI's 256 test windows per action, and the converter's --local variant. Synthetic walks from the converter's own
+synthesize (expmap files, a body that translates and turns)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import unihumotion
+from converters.h36m import H36mConverter
+from mtm.baselines import ConstantVelocity
+from mtm.cli import main
+from mtm.config import Config
+from mtm.data import Source
+from mtm.evaluate import HRI_SEED, evaluate_source, hri256_indices
+from mtm.metrics import H36M_MPJPE_MS
+from unihumotion.convert import convert_dataset
+
+# the HRI joints by hand: unified 0..24 carry the 25 Human3.6M joints kept by the joint map; HRI drops the pelvis and
+# both hips (fixed once the global motion is removed), which are unified 0, 1 and 6
+HRI_22 = [j for j in range(25) if j not in (0, 1, 6)]
+OBS, PRED = 50, 25
+
+
+@pytest.fixture(scope="module")
+def raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("h36m_protocol") / "raw"
+    H36mConverter.synthesize(root, seed=3, size=14, frames=420)  # walking_1 and walking_2 for 7 subjects
+    return root
+
+
+@pytest.fixture(scope="module")
+def world(raw: Path) -> Path:
+    out = raw.parent / "world"
+    convert_dataset("h36m", raw, out, split="test", settings=["h36m"])
+    return out
+
+
+def _poses(out: Path) -> dict[str, np.ndarray]:
+    df = unihumotion.open(out).tracks_df("h36m", "test").sort_values(["sequence", "frame"])
+    return {s: np.stack([np.asarray(p, float) for p in g.pose3d]).reshape(-1, 39, 3) for s, g in df.groupby("sequence")}
+
+
+class _OneWindow:
+    """One window of a WindowSet, as a Source's windows."""
+
+    def __init__(self, ws, i: int):
+        self.ws, self.i, self.setting = ws, i, ws.setting
+        self.index = ws.index.slice(i, 1)
+
+    def __len__(self) -> int:
+        return 1
+
+    def batch(self, indices, **kw):
+        return self.ws.batch([self.i] * len(indices), **kw)
+
+
+def test_zero_velocity_local_mpjpe_is_the_root_relative_error_by_hand(world: Path) -> None:
+    ws = unihumotion.open(world).windows("h36m", "test", "h36m")
+    poses = _poses(world)
+    seqs, starts = ws.index.column("sequence").to_pylist(), ws.index.column("start_frame").to_pylist()
+
+    def turn(i: int) -> float:  # heading change of the hips over the window
+        p = poses[seqs[i]][starts[i]:starts[i] + OBS + PRED]
+        hips = p[:, 6, :2] - p[:, 1, :2]
+        a = np.unwrap(np.arctan2(hips[:, 1], hips[:, 0]))
+        return float(abs(a[-1] - a[0]))
+
+    i = max(range(0, len(ws), 7), key=turn)  # the most turning window
+    p = poses[seqs[i]][starts[i]:starts[i] + OBS + PRED]
+    assert np.linalg.norm(p[-1, 0, :2] - p[0, 0, :2]) > 1.5 and turn(i) > 0.05  # it walks and turns
+    res = evaluate_source(ConstantVelocity(), Source("h36m", "test", "h36m", _OneWindow(ws, i)), Config())
+    last = p[OBS - 1]
+    for ms in H36M_MPJPE_MS:
+        f = OBS + round(ms / 1000 * 25) - 1
+        local = np.linalg.norm((p[f, HRI_22] - p[f, :1]) - (last[HRI_22] - last[:1]), axis=-1).mean() * 1000
+        world_err = np.linalg.norm(p[f, :25] - last[:25], axis=-1).mean() * 1000
+        assert res["mpjpe_ms"][str(ms)] == pytest.approx(local, rel=1e-4, abs=1e-3)
+        assert res["mpjpe_world_ms"][str(ms)] == pytest.approx(world_err, rel=1e-4, abs=1e-3)
+    assert res["mpjpe_world_ms"]["1000"] > 3 * res["mpjpe_ms"]["1000"]  # the walk itself, counted only in world
+    assert set(res["by_action"]) == {"walking"} and res["action_mean"]["mpjpe_ms"] == res["mpjpe_ms"]
+    assert len(res["mpjpe_protocol"]["joints"]) == 22 and "pelvis" not in res["mpjpe_protocol"]["joints"]
+
+
+def test_hri_256_windows_per_action(world: Path, tmp_path: Path) -> None:
+    ws = unihumotion.open(world).windows("h36m", "test", "h36m")
+    picked, skipped = hri256_indices(ws.index, OBS, PRED)
+    assert len(picked) == 7 * 256 and not skipped
+    seq = np.asarray(ws.index.column("sequence").to_pylist())
+    start = ws.index.column("start_frame").to_numpy()
+    n1 = int(start[seq == "S1/walking_1"].max()) + OBS + PRED  # frames of sub-action 1 at 25 fps
+    n2 = int(start[seq == "S1/walking_2"].max()) + OBS + PRED
+    rng = np.random.RandomState(HRI_SEED)
+    first = [rng.randint(16, n1 - 150), rng.randint(16, n2 - 150)]  # HRI's first draws: sub-action 1, then 2
+    s1 = [int(start[k]) for k in picked if seq[k] == "S1/walking_1"]
+    s2 = [int(start[k]) for k in picked if seq[k] == "S1/walking_2"]
+    assert [s1[0], s2[0]] == first and len(s1) == len(s2) == 128
+    res = tmp_path / "zv.json"
+    r = CliRunner().invoke(main, ["eval", "--model", "zero-velocity", "--data", str(world), "--split", "test",
+                                  "--windows", "hri256", "--json", str(res)])
+    assert r.exit_code == 0, r.output
+    obj = json.loads(res.read_text())
+    assert obj["samples"] == 7 * 256 and obj["hri_windows"] is True
+    assert list(obj["mpjpe_ms"]) == [str(ms) for ms in H36M_MPJPE_MS] and "mpjpe_world_ms" in obj
+    assert obj["by_action"]["walking"]["samples"] == 7 * 256 and "mean over actions" in r.output
+
+
+def test_local_conversion_removes_global_motion(raw: Path) -> None:
+    out = raw.parent / "local"
+    convert_dataset("h36m", raw, out, split="test", settings=["h36m"], options={"local": True})
+    p = np.concatenate(list(_poses(out).values()))
+    assert np.abs(p[:, 0]).max() == 0.0  # pelvis at the origin on every frame
+    hips = p[:, 6] - p[:, 1]
+    assert np.allclose(hips / np.linalg.norm(hips, axis=-1, keepdims=True), [1.0, 0.0, 0.0], atol=1e-6)  # no turn
+    traj = np.stack(unihumotion.open(out).tracks_df("h36m", "test").traj.to_numpy())
+    assert np.abs(traj).max() == 0.0
+    assert unihumotion.open(out).manifest.datasets["h36m"].options["local"] is True
+
+
+@pytest.mark.parametrize("pose_mode", ["displacement", "root_relative"])
+def test_pose_query_knots_anchor_at_the_last_observed_pose(pose_mode: str) -> None:
+    import torch
+
+    from mtm.data import prepare
+    from mtm.model import MultiTransmotion, knot_weights
+    from mtm.synthetic import FakeWindowSet
+
+    assert torch.equal(knot_weights(25, 25), torch.eye(25))  # one knot per frame: the frames themselves
+    assert torch.allclose(knot_weights(5, 2)[:, 1], torch.tensor([0.0, 0.0, 0.2, 0.6, 1.0]))
+    cfg = Config.from_dict({"model": {"d_model": 16, "n_heads": 2, "d_ff": 32, "cmt_layers": 1, "social_layers": 1,
+                                      "k_modes": 1, "modalities": ["traj", "pose3d"], "pose_query_knots": 4,
+                                      "pose_obs_seconds": 0.4, "pose_pred_seconds": 0.0},
+                            "train": {"neighbours": 0, "pose_mode": pose_mode}})
+    b = prepare(FakeWindowSet(n=3, agents=1, obs=10, pred=8, fps=25.0, modalities=("traj", "pose3d")).batch([0, 1, 2]),
+                cfg)
+    model = MultiTransmotion(cfg.model, cfg.mask).eval()
+    with torch.no_grad():
+        model.pose_head.weight.zero_()
+        model.pose_head.bias.zero_()
+        out = model(b)
+    last = b.x["pose3d"][:, 0, -1]
+    assert out["pose"].shape == (3, 8, 39, 3) and bool(out["pose_valid"].any())
+    assert torch.allclose(out["pose"], last[:, None].expand_as(out["pose"]))  # zero offsets = zero velocity
