@@ -12,10 +12,8 @@ from __future__ import annotations
 
 import hashlib
 import io
-import os
 import pickle
 import random
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +24,7 @@ from unihumotion.schema import get_schema
 
 from .config import Config, ConfigError
 from .model import MultiTransmotion
-from .outputs import writing
+from .outputs import write_bytes_atomic
 
 FOOTER_MAGIC = b"\nmtm-checkpoint sha256 "
 FOOTER_LEN = len(FOOTER_MAGIC) + 64 + 1
@@ -42,22 +40,8 @@ def checkpoint_bytes(obj: dict[str, Any]) -> bytes:
 
 
 def save_atomic(obj: dict[str, Any], path: str | Path) -> None:
-    """Write a checkpoint (with its footer) through a temporary file; an OSError becomes the one-line error."""
-    path = Path(path)
-    data = checkpoint_bytes(obj)
-    with writing(path):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+    """Write a checkpoint (with its footer) atomically; an OSError becomes the one-line error."""
+    write_bytes_atomic(path, checkpoint_bytes(obj))
 
 
 def checked_body(data: bytes, path: str | Path) -> bytes:

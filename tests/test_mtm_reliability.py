@@ -19,7 +19,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-import mtm.checkpoint as ckmod
+import mtm.outputs as outmod
 from mtm.checkpoint import (
     FOOTER_LEN,
     checkpoint_bytes,
@@ -176,7 +176,7 @@ def test_a_full_disk_while_saving_keeps_the_old_checkpoint(tmp_path: Path, monke
     def full(fd: int) -> None:
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(ckmod.os, "fsync", full)
+    monkeypatch.setattr(outmod.os, "fsync", full)
     with pytest.raises(UnihumotionError, match="No space left on device") as e:
         save_atomic(_ck(cfg, step=2), path)
     assert str(path) in str(e.value)
