@@ -15,7 +15,31 @@ $(BIN)/.installed: pyproject.toml constraints.txt
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
 	touch $@
 
-setup: $(BIN)/.installed
+# Best effort, once per virtualenv: Debian's chromium for the viewer's browser test (tests/test_view.py), when
+# it is missing and apt-get can run (as root, or through password-less sudo). Never fails the set-up: without
+# it that test skips and says why.
+$(VENV)/.browser: | $(BIN)/.installed
+	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; then :; \
+	elif ! command -v apt-get >/dev/null 2>&1; then echo "note: no chromium and no apt-get: the browser test will skip"; \
+	else if [ "$$(id -u)" = 0 ]; then sudo=; elif sudo -n true 2>/dev/null; then sudo="sudo -n"; else sudo=none; fi; \
+	  if [ "$$sudo" = none ]; then echo "note: chromium missing and apt-get needs root: the browser test will skip"; \
+	  elif $$sudo apt-get update -qq >/dev/null 2>&1 && \
+	       DEBIAN_FRONTEND=noninteractive $$sudo apt-get install -y -qq chromium >/dev/null 2>&1; then \
+	    echo "installed chromium (for tests/test_view.py)"; \
+	  else echo "note: could not install chromium: the browser test will skip"; fi; fi
+	@touch $@
+
+# Best effort, once per virtualenv: the crowd simulator of `mtm navigate` (extra `nav`), without the visualiser
+# (PySide6, VTK) that jupedsim's metadata asks for and the simulator never imports. Never fails the set-up:
+# without it tests/test_navigate.py skips its simulator tests and says why.
+$(VENV)/.nav: | $(BIN)/.installed
+	@if $(BIN)/python -m pip install -q --no-deps 'jupedsim>=1.4,<2' && \
+	    $(BIN)/python -m pip install -q 'shapely>=2' 'deprecated>=1.2' && $(BIN)/python -c 'import jupedsim'; \
+	then echo "installed jupedsim (mtm navigate)"; \
+	else echo "note: could not install jupedsim: the navigation tests will skip"; fi
+	@touch $@
+
+setup: $(BIN)/.installed $(VENV)/.browser $(VENV)/.nav
 
 demo: setup
 	rm -rf $(DEMO)

@@ -176,14 +176,22 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
 @click.option("--datasets", default="")
 @click.option("--batch-size", default=64, type=click.IntRange(min=1))
 @click.option("--scenes", is_flag=True, help="predict the source's own benchmark scenes (adds a scene_id column)")
-@click.option("--out", "out", required=True, type=click.Path(dir_okay=False))
+@click.option("--out", "out", required=True, type=click.Path(),
+              help="Parquet file; with --format trajnetpp a folder of OUT/<sequence>.ndjson files")
+@click.option("--format", "fmt", type=click.Choice(["parquet", "trajnetpp"]), default="parquet", show_default=True,
+              help="trajnetpp: the Trajnet++ submission layout (per scene a scene record and the primary "
+              "pedestrian's tracks with prediction_number, 0 the best-scored mode, and scene_id; without --scenes "
+              "every window is a scene, numbered by its position)")
+@click.option("--frame-step", type=click.IntRange(min=1), default=1, show_default=True,
+              help="trajnetpp: written frame = OUT's frame x this (as `unihumotion export trajnetpp --frame-step`)")
 @_verify
-def predict_cmd(checkpoint, data, split, setting, datasets, batch_size, scenes, out, verify) -> None:
-    """Write predictions (world coordinates) per window, with the window ids, to a Parquet file."""
+def predict_cmd(checkpoint, data, split, setting, datasets, batch_size, scenes, out, fmt, frame_step, verify) -> None:
+    """Write predictions (world coordinates) per window, with the window ids, to a Parquet file (or Trajnet++
+    ndjson files)."""
     from .predict import predict
 
     n = predict(checkpoint, data, out, split=split, setting=setting, datasets=_csv(datasets), batch_size=batch_size,
-                scenes=scenes, verify=verify)
+                scenes=scenes, verify=verify, fmt=fmt, frame_step=frame_step)
     click.echo(f"wrote {n} predictions to {out}")
 
 
@@ -203,6 +211,161 @@ def plot_cmd(checkpoint, data, split, setting, dataset, windows, out, verify) ->
     plot_windows(data, out, checkpoint=checkpoint, split=split, setting=setting, dataset=dataset,
                  windows=_ints(windows, "--window"), verify=verify)
     click.echo(f"wrote {out}")
+
+
+@main.command("experiment", epilog="Example: mtm experiment few-shot --data OUT --out results/experiments\n\n"
+              "Smoke run on synthetic data: mtm experiment few-shot --quick --out /tmp/exp. Recipes: "
+              "mtm/experiments/*.toml (h36m, few-shot, masking, pretrained-vs-specific, pose-for-trajectory).")
+@click.argument("name")
+@click.option("--data", default=None, type=click.Path(exists=True, file_okay=False),
+              help="converted OUT folder (with --quick: default synthetic data made under DIR/quick-data)")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False),
+              help="DIR: DIR/<run>/result.json per run, checkpoints under DIR/train (give every experiment the same "
+              "DIR to share their pre-training)")
+@click.option("--minutes", default=None, type=click.FloatRange(min=0),
+              help="total training minutes, shared out by the recipe's weights (default: the recipe's; 0 = full "
+              "scale: the configs' epochs, no time cap)")
+@click.option("--seeds", default=None, type=click.IntRange(min=1), help="seeds 0..S-1 (default: the recipe's)")
+@click.option("--quick", is_flag=True, help="every training two steps of a tiny model (synthetic data unless --data)")
+@click.option("--test-split", default="test", show_default=True, help="the split the runs are scored on")
+@click.option("--plan", "dry_run", is_flag=True, help="print the trainings and runs with their budgets; run nothing")
+@_verify
+def experiment_cmd(name, data, out, minutes, seeds, quick, test_split, dry_run, verify) -> None:
+    """Run a recipe (a shipped NAME or a TOML path) run by run; finished runs are kept when started again."""
+    from .experiment import run_experiment
+
+    results = run_experiment(name, data, out, minutes=minutes, seeds=seeds, quick=quick, test_split=test_split,
+                             verify=verify, dry_run=dry_run, log=click.echo)
+    if not dry_run:
+        click.echo(f"{len(results)} runs in {out}; tables and plots: mtm report {out}")
+
+
+@main.command("report", epilog="Example: mtm report results/experiments --out docs/experiments")
+@click.argument("dirs", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False))
+@click.option("--out", "out", default="report", show_default=True, type=click.Path(file_okay=False),
+              help="REPORT_DIR: report.md and one PNG per experiment and task")
+def report_cmd(dirs, out) -> None:
+    """Markdown tables (mean and spread over seeds, the floor, published numbers, claims) and PNG plots."""
+    from .report import write_report
+
+    for path in write_report(dirs, out):
+        click.echo(f"wrote {path}")
+
+
+@main.group("navigate")
+def navigate_group() -> None:
+    """Robot navigation in a simulated crowd (CrowdNav scenarios, JuPedSim humans, social-force robot)."""
+
+
+_scenario = [
+    click.option("--scenario", "kind", default="circle", show_default=True, type=click.Choice(["circle", "square"]),
+                 help="circle crossing (radius 4 m) or square crossing (10 m)"),
+    click.option("--humans", default=5, show_default=True, type=click.IntRange(5, 20), help="number of humans"),
+    click.option("--human-model", default="cfsm", show_default=True, type=click.Choice(["cfsm", "sfm"]),
+                 help="JuPedSim model of the humans: collision-free speed model or social force model"),
+]
+
+
+def _with_scenario(f):
+    for opt in reversed(_scenario):
+        f = opt(f)
+    return f
+
+
+@navigate_group.command("simulate", epilog="Example: mtm navigate simulate --episodes 1000 --out raw/crowdnav\n\n"
+                        "then: unihumotion convert trajnetpp raw/crowdnav out/crowdnav")
+@click.option("--episodes", required=True, type=click.IntRange(1, 1_000_000))
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="new folder for the Trajnet++ tree")
+@click.option("--seed", default=1, show_default=True, type=click.IntRange(0, 2**31 - 1),
+              help="episode i uses the generator of (seed, i); keep it apart from the seed of `navigate run`")
+@_with_scenario
+def navigate_simulate_cmd(episodes, out, seed, kind, humans, human_model) -> None:
+    """Simulate episodes and write the humans as Trajnet++ ndjson (RAW/train/ 80 %, RAW/test/ 20 %)."""
+    from .navigate.scenario import Scenario
+    from .navigate.trajnet import simulate_tree
+
+    counts = simulate_tree(out, episodes, seed, Scenario(kind, humans, human_model))
+    click.echo(f"wrote {counts['train']} train and {counts['test']} test episodes ({counts['scenes']} scene "
+               f"records) to {out}")
+
+
+@navigate_group.command("run", epilog="Example: mtm navigate run --predictor mtm --checkpoint runs/nav/best.pt "
+                        "--episodes 500 --seed 0 --gif episode.gif")
+@click.option("--predictor", default="none", show_default=True, type=click.Choice(["none", "cv", "oracle", "mtm"]))
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, dir_okay=False), help="for --predictor mtm")
+@click.option("--episodes", default=500, show_default=True, type=click.IntRange(1, 1_000_000))
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**31 - 1))
+@_with_scenario
+@click.option("--baseline/--no-baseline", default=True, show_default=True,
+              help="also run the same episodes without a predictor and report the paired difference")
+@click.option("--json", "as_json", is_flag=True, help="print the result as one JSON object")
+@click.option("--out", "out", default=None, type=click.Path(dir_okay=False), help="also write the JSON here")
+@click.option("--gif", "gif", default=None, type=click.Path(dir_okay=False), help="animation of one episode")
+@click.option("--gif-episode", default=0, show_default=True, type=click.IntRange(min=0))
+@click.option("--threads", default=1, show_default=True, type=click.IntRange(1, 256), help="torch threads (mtm)")
+def navigate_run_cmd(predictor, checkpoint, episodes, seed, kind, humans, human_model, baseline, as_json, out, gif,
+                     gif_episode, threads) -> None:
+    """Run the social-force robot through paired episodes with a predictor; rates with 95 % intervals."""
+    import torch
+
+    from .navigate.evaluate import run_benchmark, run_episode
+    from .navigate.predictors import make_predictor
+    from .navigate.scenario import Scenario, make_episode, require_jupedsim
+    from .outputs import check_writable, write_text_atomic
+
+    for path in (out, gif):
+        if path:
+            check_writable(path)
+    if gif and gif_episode >= episodes:
+        raise click.BadParameter(f"{gif_episode} is not below --episodes {episodes}", param_hint="--gif-episode")
+    if predictor != "mtm" and checkpoint:
+        _fail("--checkpoint is only for --predictor mtm")
+    torch.set_num_threads(threads)
+    scenario = Scenario(kind, humans, human_model)
+    pred = make_predictor(predictor, checkpoint)
+    require_jupedsim()
+    summary, _ = run_benchmark(scenario, pred, episodes, seed, baseline=baseline)
+    if checkpoint:
+        summary["checkpoint"] = str(checkpoint)
+    if gif:
+        from .navigate.animate import write_gif
+
+        ep = make_episode(seed, gif_episode, scenario, pred.horizon + 2 * scenario.dt)
+        write_gif(gif, ep, run_episode(ep, pred, keep=True), predictor)
+    text = json.dumps(summary, indent=2) + "\n"
+    if out:
+        write_text_atomic(out, text)
+    if as_json:
+        click.echo(text, nl=False)
+        return
+    s = summary
+
+    def ci(key: str, scale: float = 1.0, fmt: str = ".3f") -> str:
+        lo, hi = s[key] if s.get(key) else (float("nan"), float("nan"))
+        return f"[{lo * scale:{fmt}}, {hi * scale:{fmt}}]"
+
+    click.echo(f"predictor {predictor}: {s['episodes']} episodes, seed {seed}, {kind} crossing, {humans} humans "
+               f"({human_model})")
+    for o in ("success", "collision", "timeout"):
+        click.echo(f"  {o + ' rate':15s} {s[o + '_rate']:.3f} {ci(o + '_rate_95ci')}")
+    if s["time_mean"] is not None:
+        click.echo(f"  {'time':15s} {s['time_mean']:.2f} s {ci('time_95ci', fmt='.2f')} (successful episodes)")
+    click.echo(f"  {'min distance':15s} {s['min_gap_mean']:.3f} m {ci('min_gap_95ci')} (mean over episodes of the "
+               "smallest gap)")
+    click.echo(f"  {'discomfort':15s} {s['discomfort_frequency']:.3f} (share of steps closer than 0.2 m)")
+    if predictor != "none":
+        click.echo(f"  {'predictor':15s} {s['predictor_ms_mean']:.2f} ms per control step (p95 "
+                   f"{s['predictor_ms_p95']:.2f}, max {s['predictor_ms_max']:.2f}; the step is 250 ms)")
+    v = s.get("vs_none")
+    if v:
+        line = (f"  minus none (paired): collision {v['collision_rate_diff']:+.3f} "
+                f"[{v['collision_rate_diff_95ci'][0]:+.3f}, {v['collision_rate_diff_95ci'][1]:+.3f}]")
+        if "time_diff" in v:
+            line += (f", time {v['time_diff']:+.2f} s ({v['time_diff_pct']:+.1f} %) [{v['time_diff_95ci'][0]:+.2f}, "
+                     f"{v['time_diff_95ci'][1]:+.2f}] over {v['time_both_success']} episodes both completed")
+        click.echo(line)
+    if gif:
+        click.echo(f"wrote {gif}")
 
 
 if __name__ == "__main__":

@@ -138,6 +138,12 @@ class TrainConfig:
     log_every: int = 10
     max_steps: int = 0  # 0 = epochs decide
     max_minutes: float = 0.0
+    # few-shot: keep only this many training windows (0 = all), drawn over all training sources by subset_seed
+    # (nested: the first N of one seeded permutation); subset_scenes draws from the sources' own benchmark scenes
+    # (Trajnet++ scene records) instead of every window
+    subset: int = 0
+    subset_seed: int = 0
+    subset_scenes: bool = False
 
 
 @dataclass
@@ -219,6 +225,7 @@ class Config:
             (min(t.val_batches, t.save_every, t.max_steps) >= 0, "train.val_batches, save_every and max_steps "
              "must be >= 0"),
             (t.max_minutes >= 0, "train.max_minutes must be >= 0"),
+            (t.subset >= 0 and t.subset_seed >= 0, "train.subset and train.subset_seed must be >= 0"),
         ]
         for ok, msg in checks:
             if not ok:

@@ -20,7 +20,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from unihumotion.reader import nearest_neighbours
+from unihumotion.reader import ego_transform, heading_angle, nearest_neighbours, rotate_xy, to_frame
+from unihumotion.reader import last_valid as _last_valid
 
 from .config import Config, ConfigError
 
@@ -68,38 +69,8 @@ def _take(a: np.ndarray, sel: np.ndarray) -> np.ndarray:
     return np.where(pad, False if a.dtype == bool else np.nan, out)
 
 
-def _last_valid(x: np.ndarray, ok: np.ndarray, obs: int) -> np.ndarray:
-    """Value at each track's last valid observed frame; x (W,A,T,...,C), ok (W,A,T,...) -> (W,A,1,...,C), NaN if none."""
-    o = ok[:, :, :obs]
-    t = obs - 1 - np.argmax(o[:, :, ::-1], axis=2)  # (W, A, ...)
-    val = np.take_along_axis(x[:, :, :obs], t[:, :, None, ..., None], 2)
-    return np.where(o.any(2)[:, :, None, ..., None], val, np.nan)
-
-
-def heading_angle(traj: np.ndarray, ok: np.ndarray, obs: int) -> np.ndarray:
-    """Rotation (W,) that turns the ego's last observed step (between its last two valid observed positions) to +x.
-
-    traj (W, A, T, 2) and ok (W, A, T) with the ego in slot 0; 0 where the ego has fewer than two valid
-    observed positions or did not move.
-    """
-    o = ok[:, 0, :obs]
-    t = np.arange(obs)
-    last = np.where(o, t, -1).max(1)
-    prev = np.where(o & (t < last[:, None]), t, -1).max(1)
-    rows = np.arange(len(o))
-    d = traj[rows, 0, np.maximum(last, 0)] - traj[rows, 0, np.maximum(prev, 0)]
-    moving = (prev >= 0) & (np.hypot(d[:, 0], d[:, 1]) > 1e-6)
-    return np.where(moving, -np.arctan2(d[:, 1], d[:, 0]), 0.0)
-
-
-def _rotate(xy: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Rotate (..., 2+) about z by per-window angles; c, s are (W,) and broadcast from the front."""
-    shape = (-1,) + (1,) * (xy.ndim - 2)
-    c, s = c.reshape(shape), s.reshape(shape)
-    out = xy.copy()
-    out[..., 0] = c * xy[..., 0] - s * xy[..., 1]
-    out[..., 1] = s * xy[..., 0] + c * xy[..., 1]
-    return out
+# the ego frame (origin, heading rotation) and its helpers are the reader's, shared with users: heading_angle,
+# ego_transform, to_frame and rotate_xy in unihumotion.reader (heading_angle stays importable from here)
 
 
 def pose_frames(cfg: Config, fps: float, obs: int, pred: int) -> tuple[int, int]:
@@ -114,7 +85,8 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
     """WindowBatch (reader) -> Batch. ``rng`` drives the random rotation (training only)."""
     t = cfg.train
     To, Tp, fps = int(wb.obs_frames), int(wb.pred_frames), float(wb.fps)
-    mods = [m for m in (modalities or cfg.model.modalities) if m in wb.data]
+    wanted = list(modalities or cfg.model.modalities)
+    mods = [m for m in wanted if m in wb.data]
     raw = {m: np.asarray(wb.data[m], dtype=np.float32) for m in mods}
     ok = {}
     for m in mods:
@@ -123,6 +95,8 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
         ok[m] = ok[m] & (finite.all(-1))  # pose: per joint; others: all components
     agent_mask = np.asarray(wb.agent_mask, bool)
     W = agent_mask.shape[0]
+    # asked of the reader but absent from the whole split (left out of wb.data, never allocated there)
+    absent = [m for m in wanted if m in tuple(getattr(wb, "absent", ())) and m in OBS_MODALITIES and m not in mods]
     traj_raw = raw["traj"] if "traj" in raw else np.full(agent_mask.shape + (To + Tp, 2), np.nan, np.float32)
     traj_ok = ok.get("traj", np.zeros(agent_mask.shape + (To + Tp,), bool))
     sel = nearest_neighbours(traj_raw, traj_ok, agent_mask, To, t.neighbours)
@@ -132,14 +106,12 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
 
     # origin: the ego's last observed position (last valid observed one if the last frame is missing)
     if "traj" in raw:
-        origin = _last_valid(raw["traj"][:, :1], ok["traj"][:, :1], To)[:, 0, 0]  # (W, 2)
+        origin = ego_transform(raw["traj"], ok["traj"], To, heading=False)[0]  # (W, 2)
     else:
-        origin = np.full((W, 2), np.nan, np.float32)
-    origin = np.nan_to_num(origin).astype(np.float32)
+        origin = np.zeros((W, 2), np.float32)
     angle = rng.uniform(0, 2 * math.pi, W) if (train and t.rotate and rng is not None) else np.zeros(W)
     if cfg.model.heading_frame and "traj" in raw:
         angle = np.mod(angle + heading_angle(raw["traj"], ok["traj"], To), 2 * math.pi)
-    c, s = np.cos(angle).astype(np.float32), np.sin(angle).astype(np.float32)
     rotating = bool(np.any(angle))
 
     J = cfg.model.resolved().num_joints
@@ -147,14 +119,8 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
     pose_ref = np.full((W, J, 3), np.nan, np.float32)
     for m, v in raw.items():
         v = v.copy()
-        if m == "traj":
-            v -= origin[:, None, None, :]
-            v = _rotate(v, c, s) if rotating else v
-        elif m == "bbox3d":
-            v[..., :2] -= origin[:, None, None, :]
-            if rotating:
-                v = _rotate(v, c, s)
-                v[..., 6] += angle.reshape(-1, 1, 1).astype(np.float32)
+        if m in ("traj", "bbox3d"):
+            v = to_frame(m, v, origin, angle)
         elif m == "bbox2d":
             v = (v - _last_valid(v, ok[m], To)) * cfg.model.pixel_scale
         elif m in ("pose3d", "pose2d"):
@@ -169,9 +135,15 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
             if m == "pose2d":
                 v = v * cfg.model.pixel_scale
             elif rotating:
-                v = _rotate(v, c, s)
+                v = rotate_xy(v, angle)
         ok[m] = ok[m] & np.isfinite(v).all(-1)
         norm[m] = np.nan_to_num(v)
+    for m in absent:  # the model sees them as before: zero inputs that are never valid (views, no allocation)
+        size = {"traj": (2,), "bbox3d": (7,), "bbox2d": (4,), "pose3d": (J, 3), "pose2d": (J, 2)}[m]
+        cells = (W, amask.shape[1], To + Tp)
+        norm[m] = np.broadcast_to(np.zeros((), np.float32), cells + size)
+        ok[m] = np.broadcast_to(np.zeros((), bool), cells + size[:-1] if len(size) > 1 else cells)
+    norm = {m: norm[m] for m in wanted if m in norm}  # the order the modalities were asked in
 
     tpo, tpp = pose_frames(cfg, fps, To, Tp)
     if "pose3d" not in norm or not cfg.model.predict_pose:
@@ -244,6 +216,50 @@ def open_sources(path: Any, split: str, datasets: Sequence[str] = (), setting: s
             ws = ds.windows(name, split, st, scenes=scenes)
             if len(ws) > 0:
                 out.append(Source(name, split, st, ws, scenes))
+    return out
+
+
+class WindowSubset:
+    """The windows at positions ``keep`` of a window set, as a window set (few-shot training on N samples)."""
+
+    def __init__(self, base: Any, keep: np.ndarray):
+        self.base, self.keep = base, np.asarray(keep, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.keep)
+
+    @property
+    def setting(self) -> Any:
+        return self.base.setting
+
+    @property
+    def index(self) -> Any:
+        return self.base.index.take(self.keep)
+
+    def batch(self, indices: Any, modalities: Sequence[str] = OBS_MODALITIES, neighbours: int | None = None) -> Any:
+        return self.base.batch(self.keep[np.asarray(indices, dtype=np.int64)], modalities=modalities,
+                               neighbours=neighbours)
+
+
+def subset_sources(sources: Sequence[Source], n: int, seed: int) -> list[Source]:
+    """Keep ``n`` windows over all ``sources`` together (0: all): the first n of one permutation drawn from
+    ``seed``, so that for one seed a smaller subset is inside every larger one. Raises ConfigError when the sources
+    hold fewer than ``n``."""
+    if n <= 0:
+        return list(sources)
+    sizes = [len(s) for s in sources]
+    total = sum(sizes)
+    if n > total:
+        kind = "scenes" if any(s.scenes for s in sources) else "windows"
+        raise ConfigError(f"train.subset = {n}, but only {total} training {kind} in "
+                          f"{', '.join(s.name for s in sources) or 'no source'}")
+    keep = np.sort(np.random.default_rng(seed).permutation(total)[:n])
+    bounds = np.cumsum([0, *sizes])
+    out = []
+    for s, lo, hi in zip(sources, bounds[:-1], bounds[1:]):
+        mine = keep[(keep >= lo) & (keep < hi)] - lo
+        if len(mine):
+            out.append(Source(s.dataset, s.split, s.setting, WindowSubset(s.windows, mine), s.scenes))
     return out
 
 

@@ -192,13 +192,16 @@ class MultiTransmotion(nn.Module):
         joints = torch.arange(J)
         knots = cfg.pose_query_knots
         n_pq = min(Tpp, 1) if knots else Tpp  # pose query frames per joint
+        # a per-joint query carries its joint's last observed value (the reference's "keep padding"; 0 in the
+        # displacement representation, the current posture in the root-relative one)
+        q_feat = b.x["pose3d"][:, :, -1:] if knots and "pose3d" in b.x else None
         segments = [  # (type, time index (n,), joint index (n,), features (R, n, f) or None, valid (R, n))
             (TRAJ_OBS, obs_t, None, b.x["traj"], valid["traj"]),
             (TRAJ_QUERY, fut_t, None, None, b.agent_mask.new_ones(B, A, Tp)),
             (BOX3D, obs_t, None, b.x.get("bbox3d"), valid.get("bbox3d")),
             (BOX2D, obs_t, None, b.x.get("bbox2d"), valid.get("bbox2d")),
             (POSE3D_OBS, pobs_t.repeat_interleave(J), joints.repeat(Tpo), b.x.get("pose3d"), valid.get("pose3d")),
-            (POSE3D_QUERY, pfut_t[:n_pq].repeat_interleave(J), joints.repeat(n_pq), None, None),
+            (POSE3D_QUERY, pfut_t[:n_pq].repeat_interleave(J), joints.repeat(n_pq), q_feat, None),
             (POSE2D_OBS, pobs_t.repeat_interleave(J), J + joints.repeat(Tpo), b.x.get("pose2d"), valid.get("pose2d")),
         ]
         types, times, jids, feats, oks = [], [], [], [], []
@@ -216,7 +219,7 @@ class MultiTransmotion(nn.Module):
             if x is None:
                 feats.append(torch.zeros(R, n, N_FEATURES, device=dev))
             else:
-                lo, hi = FEATURE_SLICES[typ]
+                lo, hi = FEATURE_SLICES[POSE3D_OBS if typ == POSE3D_QUERY else typ]
                 f = x[scene, agent].reshape(R, n, hi - lo)
                 feats.append(F.pad(f, (lo, N_FEATURES - hi)))
             if typ == POSE3D_QUERY:  # ego only

@@ -4,7 +4,8 @@ Columns: dataset, split, setting, sequence, ego, start_frame, fps, pred_frames, 
 mode), scores (K), traj (K x Tp x 2 flattened, world metres), pose_frames, pose_mode, pose (Tpp x 39 x 3 flattened:
 world metres for the displacement representation, root-relative metres otherwise; null when no pose is predicted).
 With ``scenes`` (the source's own benchmark scenes, e.g. Trajnet++ scene records) a ``scene_id`` column follows
-``start_frame``.
+``start_frame``. ``--format trajnetpp`` writes the same predictions as Trajnet++ submission files instead
+(:func:`write_trajnetpp_predictions`).
 """
 
 from __future__ import annotations
@@ -14,14 +15,19 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
+
+from unihumotion.reader import rotate_xy
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
 from .config import ConfigError
 from .data import Batch, open_sources
 from .evaluate import batches
-from .outputs import check_writable, writing
+from .outputs import check_writable, check_writable_folder, writing
+
+FORMATS = ("parquet", "trajnetpp")
 
 
 def to_world(b: Batch, traj: torch.Tensor) -> torch.Tensor:
@@ -31,12 +37,33 @@ def to_world(b: Batch, traj: torch.Tensor) -> torch.Tensor:
     return torch.stack([c * x - s * y, s * x + c * y], -1) + b.origin[:, None, None, :]
 
 
+def world_pose(b: Batch, o: dict[str, torch.Tensor], pose_mode: str) -> np.ndarray | None:
+    """The ego's predicted pose (B, Tpp, J, 3) turned back from the model's frame (and, for the "displacement"
+    pose mode, added to the world pose it counts from); NaN where not predicted, None when no pose is."""
+    if "pose" not in o or not bool(o["pose_valid"].any()):
+        return None
+    p = o["pose"].cpu().numpy()
+    angle = b.angle.cpu().numpy()
+    if np.any(angle):
+        p = rotate_xy(p, -angle)
+    if pose_mode == "displacement":
+        p = p + b.pose_ref.cpu().numpy()[:, None]
+    return np.where(o["pose_valid"].cpu().numpy()[..., None], p, np.nan).astype(np.float32)
+
+
 @torch.no_grad()
 def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split: str = "test", setting: str = "",
-            datasets: Sequence[str] = (), batch_size: int = 64, scenes: bool = False, verify: bool = True) -> int:
+            datasets: Sequence[str] = (), batch_size: int = 64, scenes: bool = False, verify: bool = True,
+            fmt: str = "parquet", frame_step: int = 1) -> int:
     """Write the predictions to ``out`` (atomically) and return their number; ``verify`` checks the shards'
-    sha256 first."""
-    check_writable(out)
+    sha256 first. ``fmt="trajnetpp"``: ``out`` is a folder of Trajnet++ prediction files instead (see
+    :func:`write_trajnetpp_predictions`)."""
+    if fmt not in FORMATS:
+        raise ConfigError(f"unknown prediction format {fmt!r}; valid: {', '.join(FORMATS)}")
+    if fmt == "parquet":
+        check_writable(out)
+    else:
+        check_writable_folder(out)
     ck = load_checkpoint(checkpoint)
     model, cfg = model_from_checkpoint(ck, checkpoint)
     model.eval()
@@ -54,12 +81,7 @@ def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split:
                 cols["scene_id"].extend(scene_ids[idx].tolist())
             o = model(b)
             traj = to_world(b, o["traj"]).permute(0, 2, 1, 3)  # (B, K, Tp, 2)
-            pose = None
-            if "pose" in o and bool(o["pose_valid"].any()):
-                p = o["pose"].clone()
-                if cfg.train.pose_mode == "displacement":
-                    p = p + b.pose_ref[:, None]
-                pose = torch.where(o["pose_valid"][..., None], p, torch.nan)
+            pose = world_pose(b, o, cfg.train.pose_mode)
             for i in range(b.size):
                 cols["dataset"].append(src.dataset)
                 cols["split"].append(src.split)
@@ -79,6 +101,9 @@ def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split:
                 cols["pose"].append(np.asarray(pose[i]).reshape(-1).tolist() if has else None)
     types = {"traj": pa.list_(pa.float32()), "scores": pa.list_(pa.float32()), "pose": pa.list_(pa.float32())}
     table = pa.table({k: pa.array(v, type=types.get(k)) for k, v in cols.items()})
+    if fmt == "trajnetpp":
+        write_trajnetpp_predictions(table, data, out, frame_step=frame_step)
+        return table.num_rows
     out = Path(out)
     tmp = out.with_name(f".{out.name}.tmp")
     with writing(out):
@@ -90,3 +115,76 @@ def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split:
             if tmp.exists():
                 tmp.unlink()
     return table.num_rows
+
+
+def write_trajnetpp_predictions(table: pa.Table, data: str | Path, out: str | Path, *, frame_step: int = 1) -> list[Path]:
+    """Predictions (the Parquet layout of :func:`predict`) as Trajnet++ submission files: ``out/<sequence>.ndjson``
+    per sequence, i.e. per input file name for Trajnet++ data (a file's sequence is its name).
+
+    Each file holds, per scene, a scene record ``{"scene": {"id", "p", "s", "e", "fps", "tag"}}`` (observed and
+    predicted frames) and the primary pedestrian's predicted track records ``{"track": {"f", "p", "x", "y",
+    "prediction_number", "scene_id"}}``, one set per mode, ``prediction_number`` 0 the best-scored mode. Scene ids
+    are the source's scene ids for ``--scenes`` predictions, else each window's position in its window table (as
+    ``unihumotion export trajnetpp --scenes windows`` numbers them); frames are OUT's frame numbers times
+    ``frame_step``, as that export writes them. Files are written atomically.
+    """
+    from unihumotion import open as open_dataset
+    from unihumotion.export import TrajnetScene, scene_sub_tags, write_ndjson
+    from unihumotion.paths import check_name, inside
+
+    if isinstance(frame_step, bool) or not isinstance(frame_step, int) or frame_step < 1:
+        raise ConfigError(f"frame step must be an integer >= 1, got {frame_step!r}")
+    ds = open_dataset(data)
+    has_scenes = "scene_id" in table.column_names
+    files: dict[str, dict] = {}
+    owner: dict[str, tuple[str, str]] = {}
+    keys = ["dataset", "split", "setting"]
+    groups = table.group_by(keys).aggregate([]).to_pylist() if table.num_rows else []
+    for g in groups:
+        rows = table.filter(pc.and_(pc.and_(pc.equal(table["dataset"], g["dataset"]),
+                                            pc.equal(table["split"], g["split"])),
+                                    pc.equal(table["setting"], g["setting"])))
+        ws = ds.windows(g["dataset"], g["split"], g["setting"], scenes=has_scenes)
+        obs, step = ws.setting.obs_frames, ws.step
+        idx = ws.index
+        if has_scenes:
+            tags = {(s, i): (t, scene_sub_tags(u)) for s, i, t, u in zip(
+                idx["sequence"].to_pylist(), idx["scene_id"].to_pylist(), idx["tag"].to_pylist(),
+                idx["sub_tags"].to_pylist())}
+        else:
+            position = {k: i for i, k in enumerate(zip(idx["sequence"].to_pylist(), idx["ego"].to_pylist(),
+                                                       idx["start_frame"].to_pylist()))}
+        r = rows.to_pydict()
+        for i, seq in enumerate(r["sequence"]):
+            if owner.setdefault(seq, (g["dataset"], g["setting"])) != (g["dataset"], g["setting"]):
+                a, b = owner[seq], (g["dataset"], g["setting"])
+                raise ConfigError(f"predictions of {a[0]}/{a[1]} and {b[0]}/{b[1]} both name sequence {seq!r}, one "
+                                  "Trajnet++ file: choose one with --datasets / --setting")
+            ego, start, tp, k = r["ego"][i], r["start_frame"][i], r["pred_frames"][i], r["k"][i]
+            if has_scenes:
+                sid = r["scene_id"][i]
+                tag, subs = tags.get((seq, sid), (0, ()))
+            else:
+                sid, tag, subs = position[(seq, ego, start)], 0, ()
+            f = files.setdefault(seq, {"scenes": [], "f": [], "x": [], "y": [], "pn": [], "sid": [], "p": []})
+            f["scenes"].append(TrajnetScene(sid, ego, start * frame_step, (start + (obs + tp - 1) * step) * frame_step,
+                                            r["fps"][i], tag, subs))
+            traj = np.asarray(r["traj"][i], np.float32).reshape(k, tp, 2)
+            order = np.argsort(-np.asarray(r["scores"][i]), kind="stable")
+            frames = (start + (obs + np.arange(tp)) * step) * frame_step
+            for m, mode in enumerate(order):
+                f["f"].append(frames)
+                f["x"].append(traj[mode, :, 0])
+                f["y"].append(traj[mode, :, 1])
+                f["pn"].append(np.full(tp, m))
+                f["sid"].append(np.full(tp, sid))
+                f["p"].append(np.full(tp, ego))
+    paths = {seq: inside(out, f"{check_name(seq, 'sequence name (a Trajnet++ file name)')}.ndjson",
+                         "prediction file") for seq in files}  # every name checked before anything is written
+    written = []
+    for seq, f in files.items():
+        path = paths[seq]
+        cat = {k: np.concatenate(v) for k, v in f.items() if k != "scenes"}
+        written.append(write_ndjson(path, cat["f"], cat["p"], cat["x"], cat["y"], f["scenes"],
+                                    prediction_number=cat["pn"], scene_id=cat["sid"]))
+    return written

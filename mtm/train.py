@@ -13,7 +13,7 @@ import os
 import random
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ from unihumotion.schema import get_schema
 
 from .checkpoint import check_state, load_checkpoint, load_init, rng_state, save_atomic, set_rng_state
 from .config import Config, ConfigError
-from .data import BatchPlan, Source, load_batch, open_data, open_sources
+from .data import BatchPlan, Source, load_batch, open_data, open_sources, subset_sources
 from .evaluate import evaluate_source, val_score
 from .losses import compute_loss
 from .model import MultiTransmotion
@@ -87,10 +87,12 @@ def _source_weights(sources: Sequence[Source], cfg: Config) -> list[float]:
 
 def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Path | None = None, resume: bool = False,
           setting: str = "", datasets: Sequence[str] = (), max_steps: int = 0, max_minutes: float = 0.0,
-          progress: bool | None = None, stop_after: int = 0, log: Any = print, verify: bool = True) -> dict[str, Any]:
+          progress: bool | None = None, stop_after: int = 0, log: Any = print, verify: bool = True,
+          build: Callable[[Config], torch.nn.Module] | None = None) -> dict[str, Any]:
     """Train and return a summary. ``stop_after`` ends the process-level loop early without changing the schedule
     (a simulated kill, for tests). ``verify`` checks the data shards' sha256 before training. The config and any
-    --init/--resume checkpoint are checked before any data is read."""
+    --init/--resume checkpoint are checked before any data is read. ``build`` makes another model from the config
+    (a baseline trained in the same loop, e.g. :class:`mtm.lstm.LSTMBaseline`); default Multi-Transmotion."""
     cfg.validate()
     out = Path(out_dir)
     check_writable_folder(out)
@@ -121,7 +123,7 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
     init_ck = load_checkpoint(init) if init is not None and ck is None else None
     rank, world, device = _dist_setup()
     torch.manual_seed(t.seed)  # the same initial weights on every rank and every run
-    model = MultiTransmotion(cfg.model, cfg.mask).to(device)
+    model = (build(cfg) if build is not None else MultiTransmotion(cfg.model, cfg.mask)).to(device)
     if ck is not None:
         check_state(model, ck["model"], last_path)  # strict, and before any data is read
     if init_ck is not None:
@@ -131,7 +133,8 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
                 f"{len(unexpected)} unexpected keys{': ' + ', '.join(unexpected) if unexpected else ''}")
 
     ds = open_data(data, verify)
-    sources = open_sources(ds, t.train_split, datasets, setting)
+    sources = subset_sources(open_sources(ds, t.train_split, datasets, setting, scenes=t.subset_scenes), t.subset,
+                             t.subset_seed)
     if not sources:
         raise ConfigError(f"no {t.train_split!r} windows in {data}" + (f" for setting {setting!r}" if setting else "")
                           + (f" of {', '.join(datasets)}" if datasets else ""))

@@ -261,6 +261,76 @@ def reformat(out: Path, fmt: str, dest: Path) -> None:
     click.echo(f"wrote {dest} ({fmt})")
 
 
+@cli.group()
+def export() -> None:
+    """Write OUT's data in another tool's format.
+
+    Example: unihumotion export trajnetpp ./out --dataset trajnetpp --split test ./trajnetpp-tree
+    """
+
+
+@export.command(name="trajnetpp")
+@click.argument("out", type=click.Path(path_type=Path))
+@click.argument("dest", type=click.Path(path_type=Path))
+@click.option("--dataset", default=None, help="Dataset to export (default: the only one in OUT).")
+@click.option("--split", "splits", multiple=True, help="Split(s) to export (repeatable; default: all).")
+@click.option("--setting", default="trajnetpp", show_default=True,
+              help="Frame setting whose scenes (or windows) become the scene records.")
+@click.option("--scenes", type=click.Choice(["auto", "source", "windows", "none"]), default="auto",
+              show_default=True, help="Scene records from the source's own scenes, one per window of --setting, "
+              "or none; auto: the first of these that OUT has.")
+@click.option("--frame-step", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Written frame number = OUT's frame number x this (Trajnet++'s ETH/UCY files use 10).")
+@click.option("--overwrite", is_flag=True, help="Replace files that already exist in DEST.")
+def export_trajnetpp_cmd(out: Path, dest: Path, dataset: str | None, splits: tuple[str, ...], setting: str,
+                         scenes: str, frame_step: int, overwrite: bool) -> None:
+    """Write Trajnet++ ndjson (scene and track records): DEST/<split>/<sequence>.ndjson, one file per sequence.
+
+    The files read with trajnetplusplustools' Reader and convert back with `unihumotion convert trajnetpp DEST`
+    to the same tracks and scenes.
+
+    Example: unihumotion export trajnetpp ./out --dataset trajnetpp --split test ./trajnetpp-tree
+    """
+    from .export import export_trajnetpp
+
+    rep = export_trajnetpp(out, dest, dataset, splits, setting=setting, scenes=scenes, frame_step=frame_step,
+                           overwrite=overwrite)
+    where = "; ".join(f"{sp}: scenes from {src}" for sp, src in rep.scene_source.items())
+    click.echo(f"wrote {len(rep.files)} files, {rep.tracks:,} track and {rep.scenes:,} scene records ({where}) "
+               f"-> {dest}")
+
+
+@cli.command()
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--dataset", required=True, help="Dataset of the sequence.")
+@click.option("--split", default=None, help="Split of the sequence (default: the dataset's only split).")
+@click.option("--sequence", default=None, help="Sequence to show (default: the split's only sequence).")
+@click.option("--predictions", type=click.Path(path_type=Path), default=None,
+              help="Parquet file of `mtm predict` to overlay (default: none).")
+@click.option("-o", "--out", "--output", "dest", type=click.Path(path_type=Path), required=True,
+              help="HTML file to write.")
+@click.option("--start", type=float, default=None, help="First second to show (default: the sequence's start).")
+@click.option("--end", type=float, default=None, help="Last second to show (default: the sequence's end).")
+@click.option("--ego", type=int, default=None,
+              help="Agent in the side panel (default: the one with the most predictions, else the most pose).")
+def view(out: Path, dataset: str, split: str | None, sequence: str | None, predictions: Path | None, dest: Path,
+         start: float | None, end: float | None, ego: int | None) -> None:
+    """Write one sequence as a self-contained HTML page: tracks, boxes, skeletons, predictions, a scrubber.
+
+    Open it in any browser (no network needed); add #t=SECONDS to its URL to open it at that time.
+
+    Example: unihumotion view ./out --dataset h36m --split train --sequence S1/walking_1 --out scene.html
+    """
+    from .view import write_view
+
+    r = write_view(out, dataset, split, sequence, dest, predictions=predictions, start=start, end=end, ego=ego)
+    for note in r.notes:
+        click.echo(f"note: {note}")
+    preds = f", {r.predictions:,} predictions" if r.predictions else ""
+    click.echo(f"wrote {dest} ({r.bytes / 1e6:.1f} MB: {r.agents} agent{'s' * (r.agents != 1)}, {r.frames:,} frames at "
+               f"{r.fps / r.step:g} fps{preds}); open it in a browser, #t=SECONDS opens it at a time")
+
+
 @cli.command()
 @click.option("--check", is_flag=True, help="Fail if docs/schema.md or docs/datasets.md is out of date.")
 @click.option("--docs-dir", type=click.Path(path_type=Path), default=Path("docs"), show_default=True)

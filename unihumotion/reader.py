@@ -2,6 +2,8 @@
 
 Tracks come back as Arrow tables or pandas frames; windows as dense numpy arrays (ego first, then every other
 agent present in the window), sliced from per-sequence dense arrays that are built once per split and cached.
+A modality that no row of a split has (pose on Trajnet++) is never read nor allocated: its key is absent from
+the batch. The ego frame (:func:`ego_transform`, :meth:`WindowBatch.to_ego`) is shared by users and ``mtm``.
 
 Nothing read is trusted: the manifest is checked on open (types, names, shard paths), and before the first data
 of a (dataset, split) is returned, every shard of it is checked to lie inside OUT, exist, have the size and (from
@@ -10,12 +12,13 @@ the Parquet footer) the row count and columns the manifest says; ``verify=True``
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from .errors import UnihumotionError
 from .manifest import Manifest, ShardEntry
@@ -45,9 +48,28 @@ class WindowBatch:
     agent_mask: np.ndarray  # (W, A) bool
     data: dict[str, np.ndarray]  # name -> (W, A, T, *shape) float32, NaN where absent
     present: dict[str, np.ndarray]  # name -> (W, A, T) bool
+    # set by to_ego: the world position (W, 2) of the frame's origin and the rotation (W,) about z that was
+    # applied (world -> frame); None in world coordinates
+    origin: np.ndarray | None = None
+    angle: np.ndarray | None = None
+    absent: tuple[str, ...] = ()  # modalities asked for that no row of the split has (not in data / present)
 
     def __len__(self) -> int:
         return len(self.ego)
+
+    def to_ego(self, heading: bool = True) -> WindowBatch:
+        """The same windows in each ego's frame: the ego's last observed position is the origin and, with
+        ``heading``, its last observed step points along +x (see :func:`ego_transform`). Trajectories, 3D boxes
+        (centre and yaw) and 3D poses move; pixel modalities and visibility do not. ``origin`` and ``angle`` of
+        the result undo it (:func:`from_frame`)."""
+        if self.origin is not None:
+            raise UnihumotionError("this batch is already in an ego frame")
+        traj = self.data.get("traj")
+        if traj is None:
+            raise UnihumotionError(f"{self.dataset}/{self.split}: no trajectory to take the ego frame from")
+        origin, angle = ego_transform(traj, self.present["traj"], self.obs_frames, heading)
+        data = {m: to_frame(m, v, origin, angle) for m, v in self.data.items()}
+        return replace(self, data=data, origin=origin, angle=angle)
 
 
 class WindowSet:
@@ -73,6 +95,15 @@ class WindowSet:
     def __len__(self) -> int:
         return self.index.num_rows
 
+    def __getstate__(self) -> dict:
+        """Pickled (e.g. to a spawned DataLoader worker) without the dense cache, which is rebuilt on use."""
+        return {**self.__dict__, "_packed": None}
+
+    @property
+    def modalities(self) -> list[str]:
+        """The modalities of this split that some row has (schema order); :meth:`batch` returns only these."""
+        return self._ds.modalities(self.dataset, self.split)
+
     def _pack(self, modalities: tuple[str, ...]) -> _Packed:
         if self._packed is None or self._packed[0] != modalities:
             table = self._ds.tracks(self.dataset, self.split,
@@ -90,10 +121,15 @@ class WindowSet:
         ``neighbours`` keeps the ego and at most that many other agents, the nearest to the ego over the
         observed frames only (minimum ground-plane distance where both have a trajectory); the future is never
         looked at. ``None`` keeps every agent present in the window.
+
+        Only the asked modalities that this split has (:attr:`modalities`) are keys of ``data`` and ``present``:
+        one that no row of the split has is left out, never allocated as NaN.
         """
+        have = set(self.modalities)
+        asked = tuple(dict.fromkeys(m for m in modalities if m in get_schema().modalities))
+        modalities = tuple(m for m in asked if m in have)
+        p = self._pack(tuple(dict.fromkeys((*(["traj"] if "traj" in have else []), *modalities))))
         schema = get_schema()
-        modalities = tuple(m for m in modalities if m in schema.modalities)
-        p = self._pack(tuple(dict.fromkeys(("traj", *modalities))))
         idx = np.asarray(indices, dtype=np.int64)
         rows = p.window_agents[idx]  # (W, A_all) global agent rows, ego first, -1 = padding
         offsets = p.window_offset[idx][:, None, None] + np.arange(self.length)[None, None, :] * self.step
@@ -115,12 +151,15 @@ class WindowSet:
         agent_types[~mask] = ""
         return WindowBatch(self.dataset, self.split, self.setting.name, float(self.setting.fps),
                            self.setting.obs_frames, self.setting.pred_frames, self._seq[idx], self._ego[idx],
-                           self._start[idx], agent_ids, agent_types, mask, data, present)
+                           self._start[idx], agent_ids, agent_types, mask, data, present,
+                           absent=tuple(m for m in asked if m not in have))
 
     def _nearest(self, p: _Packed, rows: np.ndarray, offsets: np.ndarray, n: int) -> np.ndarray:
         """Reorder ``rows`` to the ego then its ``n`` nearest neighbours over the observed frames."""
         if rows.shape[1] <= n + 1:
             return rows
+        if "traj" not in p.data:  # no trajectory in this split: no agent is near the ego
+            return rows[:, :1]
         obs = self.setting.obs_frames
         cells = p.cell_base[np.where(rows >= 0, rows, 0)][:, :, None] + offsets[:, :, :obs]
         xy = np.take(p.data["traj"], cells, axis=0)  # (W, A, obs, 2)
@@ -145,6 +184,85 @@ def nearest_neighbours(traj: np.ndarray, present: np.ndarray, agent_mask: np.nda
     keep[:, 0] = True
     width = int(keep.sum(1).max()) if len(keep) else 1
     return np.where(keep, order, -1)[:, :width]
+
+
+def last_valid(x: np.ndarray, ok: np.ndarray, obs: int) -> np.ndarray:
+    """Each track's value at its last valid observed frame: ``x`` (W, A, T, ..., C) and ``ok`` (W, A, T, ...)
+    give (W, A, 1, ..., C), NaN where a track has no valid observed frame."""
+    o = ok[:, :, :obs]
+    t = obs - 1 - np.argmax(o[:, :, ::-1], axis=2)  # (W, A, ...)
+    val = np.take_along_axis(x[:, :, :obs], t[:, :, None, ..., None], 2)
+    return np.where(o.any(2)[:, :, None, ..., None], val, np.nan)
+
+
+def heading_angle(traj: np.ndarray, ok: np.ndarray, obs: int) -> np.ndarray:
+    """Rotation (W,) about z that turns the ego's last observed step (between its last two valid observed
+    positions) to +x; 0 where the ego has fewer than two valid observed positions or did not move.
+
+    ``traj`` (W, A, T, 2) and ``ok`` (W, A, T) with the ego in slot 0, as in a :class:`WindowBatch`.
+    """
+    o = ok[:, 0, :obs]
+    t = np.arange(obs)
+    last = np.where(o, t, -1).max(1)
+    prev = np.where(o & (t < last[:, None]), t, -1).max(1)
+    rows = np.arange(len(o))
+    d = traj[rows, 0, np.maximum(last, 0)] - traj[rows, 0, np.maximum(prev, 0)]
+    moving = (prev >= 0) & (np.hypot(d[:, 0], d[:, 1]) > 1e-6)
+    return np.where(moving, -np.arctan2(d[:, 1], d[:, 0]), 0.0)
+
+
+def ego_transform(traj: np.ndarray, ok: np.ndarray, obs: int, heading: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The ego frame of each window: ``(origin, angle)``, the ego's last valid observed position (W, 2) float32
+    (0 where it has none) and, with ``heading``, the rotation (W,) of :func:`heading_angle` (else 0).
+
+    ``traj`` (W, A, T, 2) and ``ok`` (W, A, T) with the ego in slot 0; :func:`to_frame` applies the result.
+    """
+    origin = np.nan_to_num(last_valid(traj[:, :1], ok[:, :1], obs)[:, 0, 0]).astype(np.float32)
+    angle = heading_angle(traj, ok, obs) if heading else np.zeros(len(traj))
+    return origin, angle
+
+
+def rotate_xy(xy: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """A copy of ``xy`` (W, ..., 2 or more) with its first two components rotated about z by ``angle`` (W,)."""
+    dtype = xy.dtype if np.issubdtype(xy.dtype, np.floating) else np.float64
+    shape = (-1,) + (1,) * (xy.ndim - 2)
+    c, s = np.cos(angle).astype(dtype).reshape(shape), np.sin(angle).astype(dtype).reshape(shape)
+    out = xy.astype(dtype, copy=True)
+    out[..., 0] = c * xy[..., 0] - s * xy[..., 1]
+    out[..., 1] = s * xy[..., 0] + c * xy[..., 1]
+    return out
+
+
+def to_frame(name: str, values: np.ndarray, origin: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """World values (W, A, T, *shape) of modality ``name`` in the frame of :func:`ego_transform`: the ground
+    position moves by -origin, then everything turns by ``angle`` about z (a 3D box's yaw too). Trajectories,
+    3D boxes and 3D poses move; pixel modalities and visibility are returned unchanged (a copy)."""
+    v = np.array(values, copy=True)
+    if name not in _GROUND:
+        return v
+    v[..., :2] -= origin.reshape(len(origin), *[1] * (v.ndim - 2), 2)
+    if np.any(angle):
+        v = rotate_xy(v, angle)
+        if name == "bbox3d":
+            v[..., 6] += angle.reshape(-1, *[1] * (v.ndim - 2)).astype(v.dtype)
+    return v
+
+
+def from_frame(name: str, values: np.ndarray, origin: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`to_frame`: values in an ego frame (W, ...) back to world coordinates. Also takes
+    predictions of any leading shape after W, e.g. trajectory modes (W, K, Tp, 2)."""
+    v = np.array(values, copy=True)
+    if name not in _GROUND:
+        return v
+    if np.any(angle):
+        v = rotate_xy(v, -np.asarray(angle))
+        if name == "bbox3d":
+            v[..., 6] -= np.asarray(angle).reshape(-1, *[1] * (v.ndim - 2)).astype(v.dtype)
+    v[..., :2] += origin.reshape(len(origin), *[1] * (v.ndim - 2), 2)
+    return v
+
+
+_GROUND = ("traj", "bbox3d", "pose3d")  # modalities in world metres, moved by the ego frame
 
 
 class _Packed:
@@ -207,6 +325,7 @@ class UnifiedDataset:
         self.verify = verify
         self.manifest = Manifest.load(self.path)
         self._checked: set[tuple[str, str]] = set()
+        self._modalities: dict[tuple[str, str], list[str]] = {}
 
     def check(self, dataset: str | None = None, split: str | None = None) -> None:
         """Run now the checks reading makes on first access (every split, unless narrowed)."""
@@ -254,6 +373,26 @@ class UnifiedDataset:
         except KeyError:
             raise UnihumotionError(f"dataset {dataset!r} is not here; present: {', '.join(self.datasets)}",
                                    self.path) from None
+
+    def modalities(self, dataset: str, split: str) -> list[str]:
+        """The modalities (schema order) that at least one track row of (dataset, split) has. From the Parquet
+        footers' null counts where they have them, so an absent modality is never read."""
+        key = (dataset, split)
+        if key not in self._modalities:
+            self._entry(dataset)
+            names = list(get_schema().modalities)
+            found: set[str] = set()
+            for s in self.manifest.shards_of("tracks", dataset, split):
+                path = self._shard_path(s)
+                unknown = [m for m in names if m not in found]
+                if s.format == "parquet":
+                    known, unknown = _footer_presence(path, unknown)
+                    found |= known
+                if unknown:
+                    table = read_track_shard(path, unknown)
+                    found |= {m for m in unknown if table.column(m).null_count < table.num_rows}
+            self._modalities[key] = [m for m in names if m in found]
+        return list(self._modalities[key])
 
     def tracks(self, dataset: str | None = None, split: str | None = None,
                columns: list[str] | None = None) -> pa.Table:
@@ -344,6 +483,36 @@ def check_shard(out: str | Path, s: ShardEntry, verify: bool = False) -> Path:
             raise UnihumotionError(f"sha256 mismatch (file {digest[:12]}..., manifest {s.sha256[:12]}...): the file "
                                    f"changed; {hint}", path)
     return path
+
+
+def _footer_presence(path: Path, names: list[str]) -> tuple[set[str], list[str]]:
+    """From a Parquet footer: the modalities of ``names`` that some row has, and those its statistics cannot
+    tell (no null count). A fixed-size-list column is all null when each row group holds exactly one null leaf
+    value per row."""
+    try:
+        meta = pq.read_metadata(path)
+    except (OSError, pa.ArrowException, ValueError):
+        return set(), names  # the read that follows names the problem
+    leaf = {meta.schema.column(i).path.split(".")[0]: i for i in range(meta.num_columns)}
+    found, unknown = set(), []
+    for m in names:
+        if m not in leaf:
+            unknown.append(m)
+            continue
+        empty, sure = True, True
+        for g in range(meta.num_row_groups):
+            rg = meta.row_group(g)
+            col = rg.column(leaf[m])
+            st = col.statistics
+            if st is None or not st.has_null_count:
+                sure = False
+            elif not (st.null_count == col.num_values == rg.num_rows):
+                empty = False
+        if not empty:
+            found.add(m)
+        elif not sure:
+            unknown.append(m)
+    return found, unknown
 
 
 def _check_rows(out: Path, s: ShardEntry, path: Path, rows: int) -> None:

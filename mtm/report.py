@@ -1,0 +1,281 @@
+"""``mtm report DIR... --out REPORT_DIR``: markdown tables and PNG plots from the runs' ``result.json`` files.
+
+One table per (experiment, task): a row per (variant, N) with the mean and the sample standard deviation over its
+seeds of every metric the recipe names, the floor's row (constant velocity or zero-velocity, measured in the same
+harness) and the headline metric as a ratio to it, then the paper's or the literature's numbers the recipe cites,
+then each of the recipe's claims, said to hold or not with its numbers. One PNG per (experiment, task): the metrics
+against N (``plot = "n"``), against the horizon (``"horizon"``), or as bars (``"bar"``), each seed's value shown.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shlex
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .config import ConfigError
+from .experiment import BASELINE_MODELS, Recipe, Task, recipe_from_dict
+
+
+def lookup(result: dict[str, Any], key: str) -> Any:
+    """The value at a dotted key (``action_mean.mpjpe_ms.1000``) of a result, or None."""
+    cur: Any = result
+    for part in key.split("."):
+        if not isinstance(cur, dict) or part not in cur:
+            return None
+        cur = cur[part]
+    return cur
+
+
+def collect(dirs: Sequence[str | Path]) -> list[dict[str, Any]]:
+    """Every ``DIR/<run>/result.json`` of the given folders (a damaged one is a one-line error naming it)."""
+    out = []
+    for d in dirs:
+        d = Path(d)
+        if not d.is_dir():
+            raise ConfigError("not a folder of experiment runs", d)
+        for path in sorted(d.glob("*/result.json")):
+            try:
+                obj = json.loads(path.read_text(encoding="utf-8"))
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise ConfigError(f"cannot read a run result ({type(e).__name__})", path) from None
+            if not isinstance(obj, dict) or not all(k in obj for k in ("experiment", "task", "variant", "recipe")):
+                raise ConfigError("not an mtm experiment result (no experiment, task, variant or recipe)", path)
+            obj["_path"] = str(path)
+            out.append(obj)
+    return out
+
+
+def _stats(values: Sequence[float]) -> tuple[float | None, float | None]:
+    v = [float(x) for x in values if isinstance(x, (int, float)) and math.isfinite(x)]
+    if not v:
+        return None, None
+    mean = sum(v) / len(v)
+    sd = math.sqrt(sum((x - mean) ** 2 for x in v) / (len(v) - 1)) if len(v) > 1 else None
+    return mean, sd
+
+
+def _fmt(v: float | None, sd: float | None = None) -> str:
+    if v is None:
+        return "-"
+    f = (lambda x: f"{x:.1f}") if abs(v) >= 10 else (lambda x: f"{x:.3f}")
+    return f(v) + (f" ± {f(sd)}" if sd is not None else "")
+
+
+class Group:
+    """The results of one (experiment, task), with the recipe's task table (from the newest result)."""
+
+    def __init__(self, experiment: str, task: str, results: list[dict[str, Any]]):
+        self.experiment, self.task, self.results = experiment, task, results
+        newest = max(results, key=lambda r: r["_path"])
+        tables = newest["recipe"].get("tables", {})
+        recipe: Recipe = recipe_from_dict(tables, experiment, f"{newest['_path']} recipe")
+        if task not in recipe.task:
+            raise ConfigError(f"its recipe has no task {task!r}", newest["_path"])
+        self.spec: Task = recipe.task[task]
+        self.order = [v.name for v in recipe.variants_of(task)]
+        self.recipe = recipe
+        self.labels = self.spec.labels or [m.split(".")[-1] if m.split(".")[-1] not in ("ade", "fde") else
+                                           m.split(".")[-1].upper() for m in self.spec.metrics]
+        self.quick = any(r.get("quick") for r in results)
+
+    def rows(self) -> list[tuple[str, int | None, list[dict[str, Any]]]]:
+        """(variant, n, results over seeds), in the recipe's variant order, then by N."""
+        by: dict[tuple[str, int | None], list[dict[str, Any]]] = {}
+        for r in self.results:
+            by.setdefault((r["variant"], r.get("n")), []).append(r)
+        rank = {v: i for i, v in enumerate(self.order)}
+        keys = sorted(by, key=lambda k: (rank.get(k[0], len(rank)), k[0], -1 if k[1] is None else k[1]))
+        return [(v, n, sorted(by[(v, n)], key=lambda r: (r.get("seed") is None, r.get("seed") or 0)))
+                for v, n in keys]
+
+    def value(self, variant: str, n: int | None, metric: str) -> tuple[float | None, float | None, list[float]]:
+        """Mean, sd and the per-seed values of ``metric`` for (variant, n); a baseline (no N) answers every N."""
+        rs = [r for r in self.results if r["variant"] == variant and r.get("n") in (n, None)]
+        exact = [r for r in rs if r.get("n") == n]
+        rs = exact or rs
+        vals = [v for r in rs if isinstance(v := lookup(r, metric), (int, float))]
+        return (*_stats(vals), vals)
+
+    def floor(self, metric: str) -> float | None:
+        return self.value(self.spec.floor, None, metric)[0] if self.spec.floor else None
+
+
+def _table(g: Group) -> list[str]:
+    t = g.spec
+    head = t.metrics[0]
+    cols = ["variant", "N", "seeds", *g.labels] + ([f"{g.labels[0]} / floor"] if t.floor else []) + \
+        ["steps", "train min"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    floor_head = g.floor(head)
+    for variant, n, rs in g.rows():
+        model = rs[0].get("model", "")
+        cells = [f"{variant} (floor)" if variant == t.floor else variant, "-" if n is None else str(n)]
+        seeds = [r.get("seed") for r in rs if r.get("seed") is not None]
+        cells.append(", ".join(map(str, seeds)) if seeds else "-")
+        for m in t.metrics:
+            mean, sd, _ = g.value(variant, n, m)
+            cells.append(_fmt(mean, sd))
+        if t.floor:
+            mean = g.value(variant, n, head)[0]
+            cells.append(f"{mean / floor_head:.3f}" if mean is not None and floor_head else "-")
+        steps, mins = _stats([r.get("steps", 0) for r in rs]), _stats([r.get("minutes", 0.0) for r in rs])
+        trained = model not in BASELINE_MODELS and steps[0]
+        cells += [f"{steps[0]:.0f}" if trained else "-", f"{mins[0]:.2f}" if trained else "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    for ref in t.reference:
+        cells = [f"*{ref.name}*", "", ""] + [_fmt(ref.values.get(m)) for m in t.metrics]
+        if t.floor:
+            cells.append("")
+        lines.append("| " + " | ".join(cells + ["", ""]) + " |")
+    return lines
+
+
+def _claims(g: Group) -> list[str]:
+    lines = []
+    sizes = sorted({r["n"] for r in g.results if r.get("n") is not None}) or [None]
+    for c in g.spec.claim:
+        checks = []
+        for n in sizes:
+            if n is not None and (n < c.n_min or (c.n_max and n > c.n_max)):
+                continue
+            a, b = g.value(c.variant, n, c.metric)[0], g.value(c.than, n, c.metric)[0]
+            if a is None or b is None:
+                continue
+            ok = a < b * c.factor if c.factor == 1 else a <= b * c.factor
+            where = f"N = {n}: " if n is not None else ""
+            checks.append((ok, f"{where}{_fmt(a)} vs {_fmt(b)}" + (f" x {c.factor:g} = {_fmt(b * c.factor)}"
+                                                                     if c.factor != 1 else "")))
+        if not checks:
+            lines.append(f"- {c.text}: **not measured** (no results for {c.variant} and {c.than})")
+            continue
+        verdict = "holds" if all(ok for ok, _ in checks) else "does not hold" if not any(ok for ok, _ in checks) \
+            else "holds only in part"
+        lines.append(f"- {c.text} ({c.metric}, {c.variant} vs {c.than}): **{verdict}**; "
+                     + "; ".join(("" if ok else "not met at ") + text for ok, text in checks) + ".")
+    return lines
+
+
+def _plot(g: Group, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = g.spec
+    rows = g.rows()
+    if t.plot == "horizon":
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        axes = [ax]
+        x = [float(m.split(".")[-1]) if m.split(".")[-1].replace(".", "").isdigit() else i
+             for i, m in enumerate(t.metrics)]
+        for variant, n, rs in rows:
+            stats = [g.value(variant, n, m) for m in t.metrics]
+            means = [s[0] if s[0] is not None else math.nan for s in stats]
+            sds = [s[1] or 0.0 for s in stats]
+            style = "--" if variant == t.floor else "-"
+            label = variant + (f" N={n}" if n is not None else "") + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")
+            ax.errorbar(x, means, yerr=sds, fmt=style + "o", ms=3, capsize=2, label=label)
+        for ref in t.reference:
+            ys = [ref.values.get(m, math.nan) for m in t.metrics]
+            ax.plot(x, ys, ":", color="gray", label=ref.name)
+        ax.set_xlabel("horizon" + (" (ms)" if all(isinstance(v, float) for v in x) else ""))
+        ax.set_ylabel(t.metrics[0].split(".")[0])
+    else:
+        metrics = t.metrics[:4]
+        fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.8), squeeze=False)
+        axes = list(axes[0])
+        for ax, m, label in zip(axes, metrics, g.labels):
+            floor = g.floor(m)
+            if t.plot == "n":
+                for variant in dict.fromkeys(v for v, n, _ in rows if n is not None):
+                    ns = sorted({n for v, n, _ in rows if v == variant and n is not None})
+                    st = [g.value(variant, n, m) for n in ns]
+                    ax.errorbar(ns, [s[0] if s[0] is not None else math.nan for s in st], yerr=[s[1] or 0 for s in st],
+                                fmt="-o", ms=3, capsize=3, label=variant)
+                    for n, s in zip(ns, st):
+                        ax.scatter([n] * len(s[2]), s[2], s=8, alpha=0.4, color=ax.lines[-1].get_color())
+                if any(n is not None for _, n, _ in rows):
+                    ax.set_xscale("log")
+                ax.set_xlabel("N (training samples)")
+            else:
+                names = [v + (f"\nN={n}" if n is not None else "") for v, n, _ in rows]
+                st = [g.value(v, n, m) for v, n, _ in rows]
+                ax.bar(range(len(rows)), [s[0] if s[0] is not None else 0 for s in st], yerr=[s[1] or 0 for s in st],
+                       capsize=3, color=["lightgray" if v == t.floor else "C0" for v, _, _ in rows])
+                for i, s in enumerate(st):
+                    ax.scatter([i] * len(s[2]), s[2], s=8, color="k", zorder=3)
+                ax.set_xticks(range(len(rows)), names, rotation=30, ha="right", fontsize=7)
+            if floor is not None:
+                ax.axhline(floor, ls="--", color="gray", label=f"{t.floor} (floor)")
+            for ref in t.reference:
+                if m in ref.values:
+                    ax.axhline(ref.values[m], ls=":", color="k", lw=0.8, label=ref.name)
+            ax.set_title(label, fontsize=9)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[-1].legend(fontsize=6, loc="best")
+    fig.suptitle(f"{g.experiment} / {g.task}" + (" (--quick: synthetic smoke run)" if g.quick else ""), fontsize=10)
+    fig.tight_layout()
+    from .outputs import writing
+
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    with writing(path):
+        fig.savefig(tmp, dpi=110)
+        tmp.replace(path)
+    plt.close(fig)
+
+
+def write_report(dirs: Sequence[str | Path], out: str | Path, command: str | None = None) -> list[Path]:
+    """Tables (``OUT/report.md``) and plots (``OUT/<experiment>.<task>.png``) of every run under ``dirs``;
+    returns the files written."""
+    from .outputs import check_writable_folder, write_text_atomic, writing
+
+    results = collect(dirs)
+    if not results:
+        raise ConfigError(f"no DIR/<run>/result.json under {', '.join(map(str, dirs))}")
+    out = Path(out)
+    check_writable_folder(out)
+    with writing(out):
+        out.mkdir(parents=True, exist_ok=True)
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in results:
+        groups.setdefault((r["experiment"], r["task"]), []).append(r)
+    cmd = command or "mtm report " + " ".join(shlex.quote(str(d)) for d in dirs) + f" --out {shlex.quote(str(out))}"
+    md = ["# Experiment results", "", f"Made by `{cmd}` from {len(results)} runs. Each cell is the mean ± the sample "
+          "standard deviation over the seeds listed (one seed: no spread); the floor is measured in the same harness "
+          "on the same test windows; rows in italics are published numbers (their source is given below the table).",
+          ""]
+    written = []
+    for (exp, task), rs in sorted(groups.items()):
+        g = Group(exp, task, rs)
+        first = rs[0]
+        md += [f"## {exp}: {task}", ""]
+        if g.quick:
+            md += ["**--quick: synthetic data, two training steps: these numbers say nothing about the model.**", ""]
+        md.append(f"{g.recipe.experiment.description}".strip())
+        md += ["", f"Test: {first.get('dataset')}/{first.get('test_split')}/{first.get('setting')}, "
+               f"{first.get('samples')} samples"
+               + (f" ({'HRI 256 windows per action' if first.get('hri_windows') else 'every window'})"
+                  if "hri_windows" in first else "") + ".", ""]
+        md += _table(g)
+        for ref in g.spec.reference:
+            md.append(f"\n*{ref.name}*: {ref.source}")
+        pre = {json.dumps(r["pretrain"], sort_keys=True) for r in rs if r.get("pretrain")}
+        for p in sorted(pre):
+            d = json.loads(p)
+            md.append(f"\nPre-training {d['name']} (train/pretrain-{d['name']}-{d['key']}): {d['steps']} steps, "
+                      f"{d['minutes']:.1f} min.")
+        claims = _claims(g)
+        if claims:
+            md += ["", "Claims:", "", *claims]
+        png = out / f"{exp}.{task}.png"
+        _plot(g, png)
+        written.append(png)
+        md += ["", f"![{exp} {task}]({png.name})", ""]
+    report = out / "report.md"
+    write_text_atomic(report, "\n".join(md).rstrip() + "\n")
+    return [report, *written]
