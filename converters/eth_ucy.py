@@ -3,7 +3,8 @@
 Raw layout: any folder tree holding ``<name>.txt`` files (``frame<TAB>ped<TAB>x<TAB>y``, metres, frame numbers
 every 10 video frames) and/or ``seq_*/obsmat.txt`` files (``frame ped pos_x pos_z pos_y v_x v_z v_y``); a folder
 named train/val/test above a file gives its split, else ``--split`` (default train). A txt file is one
-sequence named by its stem; an obsmat file is one sequence named by its folder (``seq_eth``).
+sequence named by its stem; an obsmat file is one sequence named by its folder (``seq_eth``). Any of these files
+may be gzipped (``students001.txt.gz``, ``seq_eth/obsmat.txt.gz``): it is read decompressed and named the same.
 
 Source rates (frame numbers are video frames, so the rate is video fps / frame step):
 - SGAN ``biwi_eth.txt`` (any stem starting with ``biwi_eth``): obsmat re-interpolated onto multiples of 10 of the
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from unihumotion.errors import FormatError
-from unihumotion.rawio import beyond, numbered_lines
+from unihumotion.rawio import beyond, numbered_lines, raw_files, raw_name, raw_stem
 from unihumotion.schema import exact_fps, limits
 from unihumotion.sequence import Sequence, tracks_from_points
 from unihumotion.synthetic import walking_crowd
@@ -50,7 +51,7 @@ RAW/
 ├── biwi_eth.txt                 # SGAN / Trajectron layout: frame<TAB>ped<TAB>x<TAB>y
 ├── biwi_hotel.txt
 ├── crowds_zara01.txt
-├── students001.txt
+├── students001.txt.gz           # any file may be gzipped (read decompressed)
 ├── train/ val/ test/            # optional: SGAN leave-one-out folders give the split
 └── ewap_dataset/                # and/or the original ETH release
     ├── seq_eth/obsmat.txt
@@ -58,15 +59,17 @@ RAW/
 
     def sequences(self) -> list[SequenceRef]:
         root = self.raw.parent if self.raw.is_file() else self.raw
-        files = [self.raw] if self.raw.is_file() else sorted(self.raw.rglob("*.txt"))
+        files = [self.raw] if self.raw.is_file() else raw_files(self.raw, "*.txt", recursive=True)  # and *.txt.gz
         refs = []
         for f in files:
-            if f.name.lower() in _SKIP or (f.name != "obsmat.txt" and (f.parent / "obsmat.txt").exists()):
+            fname = raw_name(f)  # without .gz
+            has_obsmat = (f.parent / "obsmat.txt").exists() or (f.parent / "obsmat.txt.gz").exists()
+            if fname.lower() in _SKIP or (fname != "obsmat.txt" and has_obsmat):
                 continue
             rel = f.relative_to(root).parts[:-1]
             split = next((p for p in rel if p in SPLIT_FOLDERS), "train")
-            name = f.parent.name if f.name == "obsmat.txt" else f.stem
-            refs.append(SequenceRef(split, name, str(f), "obsmat" if f.name == "obsmat.txt" else "sgan"))
+            name = f.parent.name if fname == "obsmat.txt" else raw_stem(f)
+            refs.append(SequenceRef(split, name, str(f), "obsmat" if fname == "obsmat.txt" else "sgan"))
         if not refs:
             raise FormatError("no ETH/UCY .txt or obsmat.txt files found", self.raw)
         return refs

@@ -6,6 +6,7 @@ Raw layouts (one per RAW folder; when several are present the first found in thi
                                                                              pip install unihumotion[cdf])
     (c) RAW/data_3d_h36m.npz                                                 VideoPose3D positions_3d
     (a) RAW/S{1,5,6,7,8,9,11}/<action>_<n>.txt                                motion-prediction expmap files
+                                                                             (or <action>_<n>.txt.gz)
 
 (a) Expmap txt: one line of 99 comma-separated floats per 50 Hz frame. Columns 0-2 (root translation, mm) and 3-5
 (root rotation) are per-frame deltas in the previous frame's root frame; they are integrated from the origin and
@@ -49,7 +50,7 @@ from converters.base import Converter, ConverterOption, SequenceRef
 from unihumotion import kinematics as K
 from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.joints import to_unified
-from unihumotion.rawio import read_text
+from unihumotion.rawio import raw_files, raw_stem, read_text
 from unihumotion.safe_pickle import load_npz_member
 from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
@@ -173,6 +174,7 @@ class H36mConverter(Converter):
     raw_layout = ("RAW/S<n>/MyPoseFeatures/D3_Positions/<Action> <k>.cdf   (original; pip install unihumotion[cdf])\n"
                   "or RAW/data_3d_h36m.npz                                  (VideoPose3D positions_3d)\n"
                   "or RAW/S<n>/<action>_<k>.txt                              (motion-prediction expmap, 99 floats/line)\n"
+                  "   (or <action>_<k>.txt.gz, read decompressed)\n"
                   "S1,S6,S7,S8,S9 train; S11 val; S5 test")
     source_unit = "mm"
     options = (
@@ -215,11 +217,11 @@ class H36mConverter(Converter):
             self._variant = "videopose3d"
             return refs
         for subj in subjects:
-            for f in sorted(subj.glob("*.txt")):
-                refs.append(SequenceRef(split_of(subj.name), f"{subj.name}/{f.stem}", str(f), "expmap"))
+            for f in raw_files(subj, "*.txt"):  # also *.txt.gz (S1/walking_1.txt.gz is S1/walking_1)
+                refs.append(SequenceRef(split_of(subj.name), f"{subj.name}/{raw_stem(f)}", str(f), "expmap"))
         if not refs:
             raise FormatError("no Human3.6M data: expected S<n>/MyPoseFeatures/D3_Positions/*.cdf, "
-                              f"{NPZ_NAME} or S<n>/<action>_<k>.txt", self.raw)
+                              f"{NPZ_NAME} or S<n>/<action>_<k>.txt[.gz]", self.raw)
         self._variant = "expmap"
         return refs
 

@@ -11,6 +11,9 @@ Raw layout (the JRDB tree, or the files directly in RAW)::
       <seq>.csv                                   JRDB-Traj (anywhere under RAW): frame, ped, x, y, h, w, l, rot_z,
                                                   bb_left, bb_top, bb_width, bb_height; frames divisible by 6
 
+Any of these json and csv files may be gzipped (``<seq>.json.gz``, ``<seq>.csv.gz``): it is read decompressed and
+named as the plain file.
+
 Pose json: ``images[i].id`` is 1-based, source frame = ``image_id - 1`` (image ``000000.jpg`` is frame 0);
 ``annotations[i].track_id`` is the agent; ``keypoints`` are 17 x (x, y, v) in panorama pixels (3760 x 480: the
 ``width`` of 752 in the file is not trusted nor used). ``v`` 2 = visible -> visibility 1, 1 = occluded ->
@@ -50,7 +53,16 @@ import numpy as np
 
 from unihumotion.errors import FormatError
 from unihumotion.joints import from_unified, to_unified
-from unihumotion.rawio import check_unique, load_json, read_text
+from unihumotion.rawio import (
+    check_gzip_twins,
+    check_unique,
+    load_json,
+    raw_files,
+    raw_name,
+    raw_stem,
+    raw_suffix,
+    read_text,
+)
 from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.synthetic_body import walk_path, walking_skeleton
@@ -80,6 +92,15 @@ def _num(v: Any, limit: float) -> bool:
         return False
 
 
+def _labels_file(folder: Path, stem: str) -> Path:
+    """``folder/<stem>.json``, or its gzipped ``<stem>.json.gz`` when only that exists (both: refused)."""
+    plain, packed = folder / f"{stem}.json", folder / f"{stem}.json.gz"
+    if packed.is_file():
+        check_gzip_twins([plain, packed] if plain.is_file() else [packed])
+        return packed
+    return plain
+
+
 def _int(v: Any) -> int | None:
     if isinstance(v, bool):
         return None
@@ -103,7 +124,8 @@ class JrdbPoseConverter(Converter):
         "  labels/labels_3d/<seq>.json                      optional 3D boxes (LiDAR frame)\n"
         "  labels/labels_2d_stitched/<seq>.json             optional 2D boxes\n"
         "  <seq>.json                                       or pose json files directly in RAW\n"
-        "  <seq>.csv                                        JRDB-Traj csv, 2.5 Hz (anywhere under RAW)"
+        "  <seq>.csv                                        JRDB-Traj csv, 2.5 Hz (anywhere under RAW)\n"
+        "  (any json or csv may be gzipped: <seq>.json.gz, <seq>.csv.gz)"
     )
     options = (
         ConverterOption("csv_ground_z", "float", None,
@@ -118,23 +140,23 @@ class JrdbPoseConverter(Converter):
         poses: dict[str, Path] = {}
         for folder in (self.raw / POSE_DIR, self.raw):
             if folder.is_dir():
-                for p in sorted(folder.glob("*.json")):
-                    if p.is_file() and p.name not in _IGNORED and not p.name.startswith("."):
-                        poses.setdefault(p.stem, p)
+                for p in raw_files(folder, "*.json"):  # and *.json.gz
+                    if p.is_file() and raw_name(p) not in _IGNORED and not p.name.startswith("."):
+                        poses.setdefault(raw_stem(p), p)
         refs = [SequenceRef("train", stem, str(p), "pose") for stem, p in sorted(poses.items())]
-        for p in sorted(self.raw.rglob("*.csv")):
+        for p in raw_files(self.raw, "*.csv", recursive=True):  # and *.csv.gz
             if p.is_file() and not p.name.startswith("."):
-                name = p.stem if p.stem not in poses else f"{p.stem}_traj"
+                name = raw_stem(p) if raw_stem(p) not in poses else f"{raw_stem(p)}_traj"
                 refs.append(SequenceRef("train", name, str(p), "csv"))
         if not refs:
             raise FormatError(f"no JRDB-Pose data found: expected {POSE_DIR}/<seq>.json, <seq>.json or "
                               "JRDB-Traj <seq>.csv", self.raw)
-        check_unique((r.name for r in refs), self.raw)
+        check_unique((r.name for r in refs), self.raw, sources=(r.path for r in refs))
         return refs
 
     def read(self, ref: SequenceRef) -> Sequence:
         path = Path(ref.path)
-        if ref.key == "csv" or path.suffix == ".csv":
+        if ref.key == "csv" or raw_suffix(path) == ".csv":
             return self._read_csv(ref, path)
         return self._read_pose(ref, path)
 
@@ -184,11 +206,11 @@ class JrdbPoseConverter(Converter):
         root = self._labels_root(path)
         meta: dict[str, Any] = {"file": path.name, "image_size": [PANORAMA_W, PANORAMA_H]}
         if root is not None:
-            b3 = root / BOX3D_DIR / f"{path.stem}.json"
+            b3 = _labels_file(root / BOX3D_DIR, raw_stem(path))
             if b3.is_file():
                 self._read_box_labels(b3, per, "3d")
                 meta["labels_3d"] = b3.name
-            b2 = root / BOX2D_DIR / f"{path.stem}.json"
+            b2 = _labels_file(root / BOX2D_DIR, raw_stem(path))
             if b2.is_file():
                 self._read_box_labels(b2, per, "2d")
                 meta["labels_2d"] = b2.name

@@ -8,6 +8,8 @@ Raw layout (fabbrimatteo/JTA-Dataset)::
         val/seq_256.json ... (128 files)
         test/seq_384.json ... (128 files)
 
+(any ``seq_N.json`` may be gzipped as ``seq_N.json.gz``: it is read decompressed and named ``seq_N`` too.)
+
 Each ``seq_N.json`` is one N x 10 list of lists, one row per (frame, person, joint):
 ``[frame (1-based), person_id, joint_type (0-21), x2D, y2D (px), x3D, y3D, z3D (m, camera frame),
 occluded, self_occluded]``. 30 fps, 1920 x 1080, intrinsics fx = fy = 1158, cx = 960, cy = 540.
@@ -49,7 +51,7 @@ import numpy as np
 from unihumotion import kinematics as K
 from unihumotion.errors import FormatError
 from unihumotion.joints import convention, from_unified, to_unified
-from unihumotion.rawio import load_json
+from unihumotion.rawio import check_gzip_twins, parse_json, raw_name, raw_stem, read_text
 from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.synthetic_body import walk_path, walking_skeleton
@@ -87,13 +89,14 @@ def project(cam: np.ndarray) -> np.ndarray:
 
 def _load_rows(path: Path) -> np.ndarray:
     """The N x 10 matrix of one JTA json as float64, validated; FormatError naming the file and row."""
-    raw = load_json(path)
+    text = read_text(path)  # decompressed when seq_N.json.gz
+    raw = parse_json(text, path)
     if not isinstance(raw, list):
         raise FormatError(f"expected a list of rows (N x 10), got {type(raw).__name__}", path)
     if not raw:
         raise FormatError("no rows", path)
     rows = None
-    if not _has_json_literals(path):  # fast path: a rectangular numeric matrix converts in one call
+    if not _has_json_literals(text):  # fast path: a rectangular numeric matrix converts in one call
         try:
             rows = np.asarray(raw, dtype=np.float64)
         except (ValueError, TypeError, OverflowError):
@@ -131,11 +134,10 @@ def _load_rows(path: Path) -> np.ndarray:
     return rows
 
 
-def _has_json_literals(path: Path) -> bool:
-    """True when the file holds a string, true, false or null (never valid in a JTA matrix; numpy would take
-    true as 1 and the string "12.5" as 12.5)."""
-    text = path.read_bytes()
-    return b'"' in text or b"true" in text or b"false" in text or b"null" in text
+def _has_json_literals(text: str) -> bool:
+    """True when the file's text holds a string, true, false or null (never valid in a JTA matrix; numpy would
+    take true as 1 and the string "12.5" as 12.5)."""
+    return '"' in text or "true" in text or "false" in text or "null" in text
 
 
 def _finite(v: Any) -> bool:
@@ -166,6 +168,7 @@ class JtaConverter(Converter):
         "    train/seq_N.json   (256 sequences)\n"
         "    val/seq_N.json     (128 sequences)\n"
         "    test/seq_N.json    (128 sequences)\n"
+        "  (any seq_N.json may be gzipped: seq_N.json.gz)\n"
         "  each json: N x 10 rows [frame, person_id, joint_type, x2D, y2D, x3D, y3D, z3D, occluded, self_occluded]"
     )
 
@@ -180,17 +183,18 @@ class JtaConverter(Converter):
             if not folder.is_dir():
                 continue
             for p in folder.iterdir():
-                m = _NAME.match(p.name)
+                m = _NAME.match(raw_name(p))  # seq_N.json or seq_N.json.gz
                 if m and p.is_file():
                     found.append((si, int(m.group(1)), split, p))
         if not found:
             raise FormatError("no JTA annotations found: expected annotations/{train,val,test}/seq_N.json", self.raw)
-        found.sort(key=lambda f: (f[0], f[1]))
+        found.sort(key=lambda f: (f[0], f[1], f[3].name))
+        check_gzip_twins(p for _, _, _, p in found)
         stems: dict[str, int] = {}
         for _, _, _, p in found:
-            stems[p.stem] = stems.get(p.stem, 0) + 1
+            stems[raw_stem(p)] = stems.get(raw_stem(p), 0) + 1
         return [
-            SequenceRef(split, p.stem if stems[p.stem] == 1 else f"{split}_{p.stem}", str(p))
+            SequenceRef(split, raw_stem(p) if stems[raw_stem(p)] == 1 else f"{split}_{raw_stem(p)}", str(p))
             for _, _, split, p in found
         ]
 

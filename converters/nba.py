@@ -6,6 +6,7 @@ Raw layout (any of these, directly in RAW or in sub-folders such as ``data/files
       nba_train.npy        LED: (N, 30, 11, 2) float, feet, 5 fps; agents 0-9 players, 10 the ball
       nba_test.npy         LED (any file named nba_train*.npy / nba_test*.npy, e.g. nba_test_led_sample.npy)
       <game>.json          SportVU game: {gameid, gamedate, events: [{eventId, home, visitor, moments}]}
+                           (or <game>.json.gz, read decompressed; the npy arrays are never gzipped)
       <play>.npy           a raw play: (T, 10, 2) float, feet, 25 Hz, players only (no ball)
 
 Coordinate transform (court frame): SportVU court coordinates in feet, x along the 94 ft sideline, y along the
@@ -43,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from unihumotion.errors import FormatError
-from unihumotion.rawio import check_unique, load_json
+from unihumotion.rawio import check_gzip_twins, check_unique, load_json, plain_path, raw_name, raw_suffix
 from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
 
@@ -93,6 +94,7 @@ class NbaConverter(Converter):
         "  nba_train.npy   LED (N, 30, 11, 2) feet, 5 fps: 10 players + ball (also nba_train*.npy)\n"
         "  nba_test.npy    LED (N, 30, 11, 2) (also nba_test*.npy, e.g. nba_test_led_sample.npy)\n"
         "  <game>.json     SportVU game {gameid, gamedate, events[{eventId, home, visitor, moments}]}, 25 Hz\n"
+        "                  (or <game>.json.gz)\n"
         "  <play>.npy      raw play (T, 10, 2) feet, 25 Hz, players only"
     )
     options = (
@@ -120,8 +122,10 @@ class NbaConverter(Converter):
 
     # ------------------------------------------------------------------ listing
     def sequences(self) -> list[SequenceRef]:
-        files = sorted(p for p in self.raw.rglob("*") if p.is_file() and p.suffix in (".npy", ".json")
-                       and p.name not in _IGNORED and not p.name.startswith("."))
+        files = sorted((p for p in self.raw.rglob("*") if p.is_file() and (p.suffix in (".npy", ".json")
+                        or p.name.endswith(".json.gz")) and raw_name(p) not in _IGNORED and not p.name.startswith(".")),
+                       key=lambda p: (plain_path(p), p))  # a game json may be gzipped; npy arrays stay binary
+        check_gzip_twins(files)
         refs: list[SequenceRef] = []
         train_n, val_n, test_n = (int(self._opt(k)) for k in ("train_count", "val_count", "test_count"))
         for p in files:
@@ -157,7 +161,7 @@ class NbaConverter(Converter):
     # ------------------------------------------------------------------ reading
     def read(self, ref: SequenceRef) -> Sequence:
         path = Path(ref.path)
-        if path.suffix == ".json":
+        if raw_suffix(path) == ".json":  # also .json.gz
             return self._read_game(ref, path)
         if ref.key == "play":
             return self._read_play(ref, path)

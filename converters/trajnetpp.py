@@ -2,7 +2,8 @@
 
 Raw layout: a folder of ``.ndjson`` files, or the official tree with ``train/``, ``val/``, ``test/`` folders
 (any depth below them, e.g. ``train/real_data/``); the split comes from that folder, else ``--split``
-(default train). One file is one sequence, named by its file stem.
+(default train). One file is one sequence, named by its file stem; a gzipped ``<name>.ndjson.gz`` is read
+decompressed and named ``<name>`` too.
 
 Each line is a scene record ``{"scene": {"id", "p", "s", "e", "fps", "tag"}}`` or a track record
 ``{"track": {"f", "p", "x", "y"}}``. The sampling rate is the scenes' ``fps`` (2.5); the frame step is
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from unihumotion.errors import FormatError, UnihumotionError
-from unihumotion.rawio import check_int, check_unique, numbered_lines, parse_json
+from unihumotion.rawio import check_int, check_unique, numbered_lines, parse_json, raw_files, raw_stem
 from unihumotion.schema import exact_fps, limits
 from unihumotion.sequence import Sequence, SourceScene, tracks_from_points
 from unihumotion.synthetic import walking_crowd
@@ -77,7 +78,7 @@ class TrajnetppConverter(Converter):
     raw_layout = """\
 RAW/
 ├── biwi_hotel.ndjson            # a flat folder of ndjson files: split from --split (default train)
-├── crowds_zara01.ndjson
+├── crowds_zara01.ndjson.gz      # any file may be gzipped (read decompressed)
 └── ...
 or the official tree:
 RAW/
@@ -87,12 +88,12 @@ RAW/
 └── test/..."""
 
     def sequences(self) -> list[SequenceRef]:
-        files = [self.raw] if self.raw.is_file() else sorted(self.raw.rglob("*.ndjson"))
+        files = [self.raw] if self.raw.is_file() else raw_files(self.raw, "*.ndjson", recursive=True)  # and .gz
         root = self.raw.parent if self.raw.is_file() else self.raw
-        refs = [SequenceRef(_split_of(f, root), f.stem, str(f)) for f in files]
+        refs = [SequenceRef(_split_of(f, root), raw_stem(f), str(f)) for f in files]
         if not refs:
             raise FormatError("no .ndjson files found", self.raw)
-        check_unique((f"{r.split}/{r.name}" for r in refs), self.raw)
+        check_unique((f"{r.split}/{r.name}" for r in refs), self.raw, sources=(r.path for r in refs))
         return refs
 
     def read(self, ref: SequenceRef) -> Sequence:

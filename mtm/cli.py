@@ -195,22 +195,36 @@ def predict_cmd(checkpoint, data, split, setting, datasets, batch_size, scenes, 
     click.echo(f"wrote {n} predictions to {out}")
 
 
-@main.command("plot", epilog="Example: mtm plot --checkpoint runs/tiny/best.pt --data OUT --window 0 --out fig.png")
-@click.option("--checkpoint", default=None, type=click.Path(exists=True, dir_okay=False))
-@click.option("--data", required=True, type=click.Path(exists=True, file_okay=False))
-@click.option("--split", default="test")
-@click.option("--setting", default="")
-@click.option("--dataset", default="")
-@click.option("--window", "windows", default="0", help="comma-separated window indices")
-@click.option("--out", "out", required=True, type=click.Path(dir_okay=False))
+@main.command("plot", epilog="Example: mtm plot --checkpoint runs/tiny/best.pt --data OUT --window 0 --baseline cv "
+              "--out fig.png\n\nWhole scene and animation: mtm plot --checkpoint CK --data OUT --window 0 --scene "
+              "--out scene.png --gif scene.gif")
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, dir_okay=False),
+              help="model to draw the modes of (without it: the baselines only, constant velocity by default)")
+@click.option("--data", required=True, type=click.Path(exists=True, file_okay=False), help="converted OUT folder")
+@click.option("--split", default="test", show_default=True, help="the split whose windows are drawn")
+@click.option("--setting", default="", help="frame setting (default: the checkpoint's, else the first there is)")
+@click.option("--dataset", default="", help="dataset (default: the checkpoint's first, else the first with windows)")
+@click.option("--window", "windows", default="0", show_default=True,
+              help="comma-separated window indices, one figure row each (positions in the window table)")
+@click.option("--baseline", "baselines", multiple=True, type=click.Choice(["cv"]),
+              help="overlay a baseline, labelled as such (cv: constant velocity); repeatable")
+@click.option("--scene", is_flag=True,
+              help="draw every agent with a window at the same start frame as ego, with its predictions")
+@click.option("--dpi", default=100, show_default=True, type=click.IntRange(10, 1200), help="pixels per inch")
+@click.option("--out", "out", default=None, type=click.Path(dir_okay=False),
+              help="figure file; its suffix picks the format (png, pdf, svg, ...)")
+@click.option("--gif", "gif", default=None, type=click.Path(dir_okay=False),
+              help="animate the window (one --window; with --scene its scene) into this .gif, at the window's rate")
 @_verify
-def plot_cmd(checkpoint, data, split, setting, dataset, windows, out, verify) -> None:
-    """PNG of observed, predicted and true trajectories (and skeletons when pose is present)."""
+def plot_cmd(checkpoint, data, split, setting, dataset, windows, baselines, scene, dpi, out, gif, verify) -> None:
+    """Figures in world coordinates: every mode with its score, baselines, the ego's skeleton beside its track
+    where pose exists, times in seconds; --scene for all agents, --gif for an animation."""
     from .plot import plot_windows
 
-    plot_windows(data, out, checkpoint=checkpoint, split=split, setting=setting, dataset=dataset,
-                 windows=_ints(windows, "--window"), verify=verify)
-    click.echo(f"wrote {out}")
+    for path in plot_windows(data, out, checkpoint=checkpoint, split=split, setting=setting, dataset=dataset,
+                             windows=_ints(windows, "--window"), verify=verify, baselines=baselines, dpi=dpi,
+                             scene=scene, gif=gif):
+        click.echo(f"wrote {path}")
 
 
 @main.command("experiment", epilog="Example: mtm experiment few-shot --data OUT --out results/experiments\n\n"

@@ -12,8 +12,8 @@ A recipe is a TOML file (the shipped ones are ``mtm/experiments/NAME.toml``) wit
     what the runs train on and are scored on: one ``dataset`` and ``setting``, the training ``config`` with ``set``
     and ``capped``, the training sizes ``sizes`` (N windows, or with ``scenes`` N of the source's own benchmark
     scenes, drawn by seed; empty: all), the evaluation (``eval_scenes``, ``windows``: all or hri256), and for the
-    report: ``metrics`` (dotted keys of the ``mtm eval --json`` object, the first is the headline), ``labels``,
-    ``floor`` (the variant that is the floor), ``plot`` (n, horizon or bar), ``[[task.NAME.reference]]`` (the
+    report: ``metrics`` (dotted keys of the ``mtm eval --json`` object), ``labels``, ``headline`` (the metric set
+    against the floor, default the first), ``ylabel``, ``floor`` (the variant that is the floor), ``plot`` (n, horizon or bar), ``[[task.NAME.reference]]`` (the
     paper's or the literature's numbers: ``name``, ``source``, ``values``) and ``[[task.NAME.claim]]`` (``text``,
     ``variant`` beats ``than`` on ``metric``: mean at most ``factor`` x theirs, at the sizes ``n_min``..``n_max``).
 ``[[variant]]``
@@ -83,6 +83,7 @@ class Reference:
     name: str = ""
     source: str = ""
     values: dict[str, float] = field(default_factory=dict)  # metric key -> published value
+    plot: bool = True  # drawn in the figure (false for a number on another dataset, shown in the table only)
 
 
 @dataclass
@@ -125,6 +126,8 @@ class Task:
     batch_size: int = 64
     metrics: list[str] = field(default_factory=lambda: ["ade", "fde"])
     labels: list[str] = field(default_factory=list)
+    headline: str = ""  # the metric compared with the floor (default: the first)
+    ylabel: str = ""
     floor: str = ""
     plot: str = "bar"
     reference: list[Reference] = field(default_factory=list)
@@ -256,6 +259,7 @@ def _check_recipe(r: Recipe) -> None:
         need(t.plot in PLOTS, f"{pre}.plot must be one of {', '.join(PLOTS)}")
         need(bool(t.metrics), f"{pre}.metrics must name at least one result key")
         need(not t.labels or len(t.labels) == len(t.metrics), f"{pre}.labels needs one label per metric")
+        need(not t.headline or t.headline in t.metrics, f"{pre}.headline must be one of {pre}.metrics")
         names = [v.name for v in r.variants_of(name)]
         need(bool(names), f"no variant runs on task {name!r}")
         need(not t.floor or t.floor in names, f"{pre}.floor {t.floor!r} is not a variant of this task")
@@ -686,15 +690,18 @@ class Runner:
         from .outputs import write_text_atomic
 
         p, results = self.plan, []
+        for run in p.runs:  # refuse a result of another spec before anything runs (nothing is overwritten)
+            path = inside(self.out, run.name) / "result.json"
+            old = _read_json(path)
+            if old is not None and old.get("spec_key") != run.key:
+                raise ConfigError("made by another recipe, budget or data than this run's (spec_key "
+                                  f"{old.get('spec_key')!r}, now {run.key!r}); use another --out, or move the "
+                                  "run folder away to run it again", path)
         for i, run in enumerate(p.runs):
             path = inside(self.out, run.name) / "result.json"
             old = _read_json(path)
             head = f"[{i + 1}/{len(p.runs)}] {run.name}"
             if old is not None:
-                if old.get("spec_key") != run.key:
-                    raise ConfigError("made by another recipe, budget or data than this run's (spec_key "
-                                      f"{old.get('spec_key')!r}, now {run.key!r}); use another --out, or move the "
-                                      "run folder away to run it again", path)
                 self.log(f"{head}: done before, kept")
                 results.append(old)
                 continue
@@ -705,15 +712,21 @@ class Runner:
             obj = {**res, "experiment": p.recipe.name, "task": run.task, "variant": run.variant.name,
                    "model": run.variant.model, "n": run.n, "seed": run.seed,
                    "steps": done["steps"] if done else 0, "minutes": done["minutes"] if done else 0.0,
-                   "pretrain": {"name": run.variant.init, "key": pre["key"], "steps": pre["steps"],
-                                "minutes": pre["minutes"]} if pre else None,
+                   "pretrain": {"name": run.unit.init.label.removeprefix("pretrain-"), "key": pre["key"],
+                                "steps": pre["steps"], "minutes": pre["minutes"]} if pre and run.unit else None,
                    "test_split": run.eval["split"], "quick": p.quick, "spec_key": run.key, "spec": run.spec,
-                   "recipe": {"name": p.recipe.name, "file": p.recipe.where, "budget_minutes": p.minutes,
+                   "recipe": {"name": p.recipe.name, "file": _portable(p.recipe.where), "budget_minutes": p.minutes,
                               "default_minutes": p.default_minutes, "tables": p.recipe.raw}}
             write_text_atomic(path, json.dumps(obj, indent=2, default=str) + "\n")
             self.log(f"{head}: " + _summary_line(obj, p.recipe.task[run.task].metrics))
             results.append(obj)
         return results
+
+
+def _portable(where: str) -> str:
+    """A recipe's file as results record it: shipped or relative as it is, an absolute path by its name only (no
+    machine's paths in committed results)."""
+    return Path(where).name if Path(where).is_absolute() else where
 
 
 def _summary_line(r: dict[str, Any], metrics: Sequence[str]) -> str:

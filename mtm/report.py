@@ -19,6 +19,8 @@ from typing import Any
 from .config import ConfigError
 from .experiment import BASELINE_MODELS, Recipe, Task, recipe_from_dict
 
+REF_STYLES = (":", "-.", (0, (1, 3)), (0, (5, 2, 1, 2, 1, 2)))  # published numbers, one line style each
+
 
 def lookup(result: dict[str, Any], key: str) -> Any:
     """The value at a dotted key (``action_mean.mpjpe_ms.1000``) of a result, or None."""
@@ -70,7 +72,7 @@ class Group:
 
     def __init__(self, experiment: str, task: str, results: list[dict[str, Any]]):
         self.experiment, self.task, self.results = experiment, task, results
-        newest = max(results, key=lambda r: r["_path"])
+        newest = max(results, key=lambda r: (Path(r["_path"]).stat().st_mtime, r["_path"]))
         tables = newest["recipe"].get("tables", {})
         recipe: Recipe = recipe_from_dict(tables, experiment, f"{newest['_path']} recipe")
         if task not in recipe.task:
@@ -106,8 +108,8 @@ class Group:
 
 def _table(g: Group) -> list[str]:
     t = g.spec
-    head = t.metrics[0]
-    cols = ["variant", "N", "seeds", *g.labels] + ([f"{g.labels[0]} / floor"] if t.floor else []) + \
+    head = t.headline or t.metrics[0]
+    cols = ["variant", "N", "seeds", *g.labels] + ([f"{g.labels[t.metrics.index(head)]} / floor"] if t.floor else []) + \
         ["steps", "train min"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     floor_head = g.floor(head)
@@ -179,11 +181,11 @@ def _plot(g: Group, path: Path) -> None:
             style = "--" if variant == t.floor else "-"
             label = variant + (f" N={n}" if n is not None else "") + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")
             ax.errorbar(x, means, yerr=sds, fmt=style + "o", ms=3, capsize=2, label=label)
-        for ref in t.reference:
+        for i, ref in enumerate(ref for ref in t.reference if ref.plot):
             ys = [ref.values.get(m, math.nan) for m in t.metrics]
-            ax.plot(x, ys, ":", color="gray", label=ref.name)
+            ax.plot(x, ys, REF_STYLES[i % len(REF_STYLES)], color="gray", label=ref.name)
         ax.set_xlabel("horizon" + (" (ms)" if all(isinstance(v, float) for v in x) else ""))
-        ax.set_ylabel(t.metrics[0].split(".")[0])
+        ax.set_ylabel(t.ylabel or ("MPJPE (mm)" if "mpjpe" in t.metrics[0] else g.labels[0]))
     else:
         metrics = t.metrics[:4]
         fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.8), squeeze=False)
@@ -198,8 +200,11 @@ def _plot(g: Group, path: Path) -> None:
                                 fmt="-o", ms=3, capsize=3, label=variant)
                     for n, s in zip(ns, st):
                         ax.scatter([n] * len(s[2]), s[2], s=8, alpha=0.4, color=ax.lines[-1].get_color())
-                if any(n is not None for _, n, _ in rows):
+                ns = sorted({n for _, n, _ in rows if n is not None})
+                if ns:
                     ax.set_xscale("log")
+                    ax.set_xticks(ns, [str(n) for n in ns])
+                    ax.minorticks_off()
                 ax.set_xlabel("N (training samples)")
             else:
                 names = [v + (f"\nN={n}" if n is not None else "") for v, n, _ in rows]
@@ -211,9 +216,8 @@ def _plot(g: Group, path: Path) -> None:
                 ax.set_xticks(range(len(rows)), names, rotation=30, ha="right", fontsize=7)
             if floor is not None:
                 ax.axhline(floor, ls="--", color="gray", label=f"{t.floor} (floor)")
-            for ref in t.reference:
-                if m in ref.values:
-                    ax.axhline(ref.values[m], ls=":", color="k", lw=0.8, label=ref.name)
+            for i, ref in enumerate(ref for ref in t.reference if ref.plot and m in ref.values):
+                ax.axhline(ref.values[m], ls=REF_STYLES[i % len(REF_STYLES)], color="k", lw=0.8, label=ref.name)
             ax.set_title(label, fontsize=9)
     for ax in axes:
         ax.grid(alpha=0.3)

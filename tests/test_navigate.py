@@ -3,7 +3,6 @@ Trajnet++ writer by a round trip through the converter, a 10-episode smoke run o
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 from pathlib import Path
@@ -19,8 +18,17 @@ from mtm.navigate.predictors import make_predictor, positions_at, resample_histo
 from mtm.navigate.scenario import ROBOT_GOAL, ROBOT_START, Episode, Scenario
 from unihumotion.errors import UnihumotionError
 
+
+def _has_jupedsim() -> bool:
+    try:
+        import jupedsim  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 needs_jupedsim = pytest.mark.skipif(
-    importlib.util.find_spec("jupedsim") is None,
+    not _has_jupedsim(),
     reason="jupedsim not installed (pip install 'unihumotion[nav]'): the crowd simulator is needed")
 
 
@@ -106,8 +114,8 @@ def test_resampling_to_the_predictor_frames() -> None:
     obs = resample_history(hist, dt, 2.5, 9)  # 9 frames 0.4 s apart ending at t = 5
     want_t = 5.0 - 0.4 * np.arange(8, -1, -1)
     assert np.allclose(obs[:, 0, 0], want_t) and np.allclose(obs[:, 0, 1], 2 * want_t) and np.allclose(obs[:, 1, 0], -want_t)
-    early = resample_history(hist[:4], dt, 2.5, 9)  # at t = 0.75 s only two frames (0.75, 0.35) exist
-    assert np.isnan(early[:7]).all() and np.allclose(early[7:, 0, 0], [0.35, 0.75])
+    early = resample_history(hist[:4], dt, 2.5, 9)  # at t = 0.75 s two frames (0.35, 0.75) lie in the episode
+    assert np.allclose(early[:7], hist[0]) and np.allclose(early[7:, 0, 0], [0.35, 0.75])  # before: the start
     assert np.allclose(positions_at(hist, dt, np.array([0.4, 4.8]))[:, 0, 0], [0.4, 4.8])
     with pytest.raises(UnihumotionError):
         positions_at(hist, dt, np.array([6.0]))

@@ -54,7 +54,7 @@ def test_synthetic_scenes_become_scene_windows(tmp_path):
     rows = [keys.index((a.sequence[i], a.ego[i], a.start_frame[i])) for i in range(2)]
     b = all_ws.batch(rows, modalities=("traj",))
     assert np.array_equal(a.data["traj"][:, 0], b.data["traj"][:, 0])
-    assert ws.index["sub_tags"].to_pylist()[2] == "1"  # [3, [1]] -> "1"
+    assert ws.index["sub_tags"].to_pylist()[2] == [1]  # tag [3, [1]]
     rep = validate(out)
     assert rep.ok and rep.checked.get("scenes") == 1, rep.errors
 

@@ -10,6 +10,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 import torch
 from torch.utils.data import DataLoader
@@ -140,7 +141,9 @@ def test_verify_is_passed_to_open(tmp_path: Path) -> None:
     out = make_synthetic_out(tmp_path / "out", size=2, frames=80, agents=4)
     shard = next((out / "tracks" / "trajnetpp" / "train").glob("*.parquet"))
     raw = bytearray(shard.read_bytes())
-    raw[len(raw) // 3] ^= 0xFF  # one flipped byte in a data page: size and footer unchanged
+    group = pq.ParquetFile(shard).metadata.row_group(0)
+    chunk = max((group.column(i) for i in range(group.num_columns)), key=lambda c: c.total_compressed_size)
+    raw[chunk.data_page_offset + chunk.total_compressed_size // 2] ^= 0xFF  # in a data page: size, footer unchanged
     shard.write_bytes(bytes(raw))
     WindowDataset(out, "trajnetpp", "train", "trajnetpp")  # the cheap checks pass
     with pytest.raises(UnihumotionError, match="sha256 mismatch") as err:

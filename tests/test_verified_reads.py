@@ -25,6 +25,7 @@ import unihumotion
 from converters.registry import get_converter
 from unihumotion.convert import convert_dataset
 from unihumotion.errors import UnihumotionError
+from unihumotion.schema import get_schema
 from unihumotion.shards import sha256_file
 from unihumotion.validate import validate
 
@@ -103,9 +104,10 @@ def _flip_footer_version(out: Path) -> None:
     """Flip bytes of the footer's schema-version text: same size, still a readable Parquet file."""
     path = out / TRACK
     data = bytearray(path.read_bytes())
-    k = data.rfind(b"1.2.0")
+    version = get_schema().version.encode()
+    k = data.rfind(version)
     assert k > 0
-    data[k:k + 5] = b"1.2.9"
+    data[k:k + len(version)] = version[:-1] + (b"9" if version[-1:] != b"9" else b"8")
     path.write_bytes(bytes(data))
     assert pq.read_table(path).num_rows > 0  # still readable: only the checksum can tell
 

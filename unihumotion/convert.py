@@ -713,7 +713,7 @@ def reformat_output(out: str | Path, dest: str | Path, fmt: str) -> Manifest:
         raise UnihumotionError("reformat output must be a new or empty directory", dest)
     manifest = Manifest.load(out)
     new = Manifest(manifest.schema_version, manifest.created_by, dict(manifest.datasets), [],
-                   dict(manifest.frame_settings))
+                   dict(manifest.frame_settings), manifest.columns)
     with staged_output(dest) as stage:
         for name, entry in manifest.datasets.items():
             new.datasets[name] = dataclasses.replace(entry, format=fmt)

@@ -15,25 +15,64 @@ def render_schema_md() -> str:
     raw = s.raw
     out = [GENERATED, "", f"# Schema {s.version}", "", raw["description"], "", "## Coordinates", ""]
     out += [f"- **{k}**: {v}" for k, v in raw["coordinates"].items()]
-    out += ["", f"Maximum fps: {s.max_fps}.", "", "## Track columns", "",
+    out += ["", f"Maximum fps: {s.max_fps}.", "", "## Files", "",
+            "    OUT/manifest.json                                  schema version, datasets, shards, columns",
+            "    OUT/tracks/DATASET/SPLIT/part-NNNNN.parquet        track rows (.h5 with --format hdf5)",
+            "    OUT/windows/DATASET/SPLIT/SETTING.parquet          window index of one frame setting",
+            "    OUT/windows/DATASET/SPLIT/SETTING.scenes.parquet   the source's own benchmark scenes, where it has them",
+            "", "The files describe themselves, so that they can be read without unihumotion:", "",
+            "- **Parquet**: each field's metadata carries `description`, and `unit` where it has one; a modality's also "
+            "`shape` (per row, e.g. `[39,3]` for `pose3d`), `components` and, for a per-joint modality, `joints` (the "
+            "unified joint names below, in order). `unit` and `description` are text, the others JSON arrays. The "
+            "footer key `unihumotion.schema_version` carries the version.",
+            "- **HDF5** (`--format hdf5`): a shard holds one group per sequence, `/DATASET/SPLIT/SEQUENCE` (`%` and `/` "
+            "in a name written `%25` and `%2F`; the exact name is the group's `unihumotion.name` attribute), with "
+            "datasets `agent` (A), `agent_type` (A), `frame` (F), `time` (F), `row_present` (A x F) and, per modality "
+            "the split has, `MODALITY` (A x F x shape) and `MODALITY_present` (A x F). The modality, `frame` and `time` "
+            "datasets carry the same attributes as the Parquet fields (`shape` as integers, `components` and `joints` "
+            "as arrays of text). The file's `unihumotion.schema_version` attribute carries the version.",
+            "- **Windows and scenes stay Parquet in an HDF5 output**: they are small (a few integers per window), "
+            "columnar and read whole, where Parquet needs no layout of our own; only the track shards, which are "
+            "read as dense per-sequence arrays, change format.",
+            "- **manifest.json** lists the columns of each file kind under `columns` (`tracks`, `windows`, `scenes`: "
+            "name, type, and the unit, shape, components and description of the field metadata). Manifests written "
+            "before schema 1.3.0 have no `columns` and load as before.",
+            "", "## Track columns", "",
             "One row per (sequence, agent, frame) at the track fps, sorted by (sequence, agent, frame). "
             "A modality a row does not have is null; a missing joint inside a present pose is NaN. "
-            "The Parquet footer key `unihumotion.schema_version` carries the version.", "",
+            "A modality is stored flat, its shape row-major: `pose3d` joint by joint, x, y, z each.", "",
             "| column | type | shape | unit | description |", "|---|---|---|---|---|"]
-    out += [f"| `{n}` | {t} | | | key |" for n, t in s.key_columns]
+    out += [f"| `{n}` | {t} | | {s.columns['key.' + n].unit} | {s.columns['key.' + n].doc} |"
+            for n, t in s.key_columns]
     for m in s.modalities.values():
         shape = " x ".join(map(str, m.shape))
         comps = ", ".join(m.components)
         aux = " (auxiliary, not a model input)" if m.auxiliary else ""
-        out.append(f"| `{m.name}` | fixed_size_list<{m.dtype}>[{m.size}] | {shape} ({comps}) | {m.unit} | "
+        joints = " (per joint)" if m.per_joint else ""
+        out.append(f"| `{m.name}` | {m.type_label()} | {shape} ({comps}){joints} | {m.unit} | "
                    f"{m.description}{aux} |")
-    out += ["", "## Window columns", "", "| column | type |", "|---|---|"]
-    out += [f"| `{n}` | {t} |" for n, t in s.window_columns]
+    out += ["", "## Window columns", "",
+            "A window index, `windows/DATASET/SPLIT/SETTING.parquet`, has one row per window of a frame setting: every "
+            "(ego, start frame) where the ego's trajectory is present on all observed and predicted frames, in the "
+            "tracks' order of sequences, then by ego and start_frame. Window frame i (0 .. obs_frames + pred_frames - 1; the first obs_frames "
+            "observed, the rest predicted) is the track frame", "",
+            "    frame = start_frame + i * (track_fps / window_fps)", "",
+            "where `track_fps` is the dataset's track rate (the manifest's `datasets.DATASET.target_fps`) and "
+            "`window_fps` the `fps` column; their ratio is a whole number (a setting whose rate does not divide the "
+            "track rate is refused, with the `--fps` to convert at). A reader's window batch holds the ego and every "
+            "agent with a track row on one of these frames.", "",
+            "| column | type | unit | description |", "|---|---|---|---|"]
+    out += [f"| `{n}` | {t} | {s.columns['window.' + n].unit} | {s.columns['window.' + n].doc} |"
+            for n, t in s.window_columns]
     out += ["", "## Scene columns", "",
             "Benchmark scenes that a source defines itself (Trajnet++ scene records) are stored per frame setting next "
-            "to the windows, as `windows/DATASET/SPLIT/SETTING.scenes.parquet`: the window columns, then these.", "",
-            "| column | type | description |", "|---|---|---|"]
-    out += [f"| `{c['name']}` | {c['dtype']} | {c.get('doc', '')} |" for c in s.raw.get("scene_columns", ())]
+            "to the windows, as `windows/DATASET/SPLIT/SETTING.scenes.parquet`: the window columns (the scene's "
+            "primary pedestrian as `ego`, the same frame rule), then these.", "",
+            "| column | type | unit | description |", "|---|---|---|---|"]
+    out += [f"| `{n}` | {t} | {s.columns['scene.' + n].unit} | {s.columns['scene.' + n].doc} |"
+            for n, t in s.scene_columns]
+    out += ["", "## Versions and migration", ""]
+    out += [f"- **{v['version']}**: {v['changes']} Migration: {v['migration']}" for v in raw.get("versions", ())]
     out += ["", "## Frame settings", "", "| name | observation s | prediction s | fps | frames | description |",
             "|---|---|---|---|---|---|"]
     out += [f"| `{f.name}` | {f.obs_seconds:g} | {f.pred_seconds:g} | {float(f.fps):g} | "

@@ -56,20 +56,26 @@ class Manifest:
     datasets: dict[str, DatasetEntry] = field(default_factory=dict)
     shards: list[ShardEntry] = field(default_factory=list)
     frame_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # the columns of each file kind (tracks, windows, scenes): name, type, unit, shape, components, description;
+    # empty in manifests written before schema 1.3.0
+    columns: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
     @classmethod
     def new(cls) -> Manifest:
-        return cls(get_schema().version, {"tool": "unihumotion", "version": __version__})
+        schema = get_schema()
+        return cls(schema.version, {"tool": "unihumotion", "version": __version__},
+                   columns=schema.manifest_columns())
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any], where: str | Path) -> Manifest:
         if not isinstance(raw, dict) or "schema_version" not in raw:
             raise UnihumotionError("not a unihumotion manifest (no schema_version)", where)
         check_version(raw["schema_version"], where)
-        known = {"schema_version", "created_by", "datasets", "shards", "frame_settings"}
+        known = {"schema_version", "created_by", "datasets", "shards", "frame_settings", "columns"}
         for key in set(raw) - known:
             warnings.warn(f"{where}: unknown manifest key {key!r} ignored", stacklevel=2)
-        for key, kind in (("created_by", dict), ("datasets", dict), ("shards", list), ("frame_settings", dict)):
+        for key, kind in (("created_by", dict), ("datasets", dict), ("shards", list), ("frame_settings", dict),
+                          ("columns", dict)):
             _expect(isinstance(raw.get(key, kind()), kind), key, f"a JSON {'array' if kind is list else 'object'}",
                     raw.get(key), where)
         try:
@@ -91,7 +97,7 @@ class Manifest:
                     warnings.warn(f"{where}: unknown shard key {key!r} ignored", stacklevel=2)
                 shards.append(ShardEntry(**{k: v for k, v in s.items() if k in fields}))
             m = cls(str(raw["schema_version"]), dict(raw.get("created_by", {})), datasets, shards,
-                    dict(raw.get("frame_settings", {})))
+                    dict(raw.get("frame_settings", {})), _columns(raw.get("columns", {}), where))
         except TypeError as err:
             raise UnihumotionError(f"malformed manifest: {err}", where) from None
         for name, d in m.datasets.items():
@@ -140,7 +146,7 @@ class Manifest:
             "datasets": {k: asdict(v) for k, v in sorted(self.datasets.items())},
             "shards": [asdict(s) for s in sorted(self.shards, key=lambda s: s.path)],
             "frame_settings": dict(sorted(self.frame_settings.items())),
-        }
+        } | ({"columns": self.columns} if self.columns else {})
 
     def save(self, out: str | Path) -> None:
         path = Path(out) / MANIFEST
@@ -201,6 +207,18 @@ def _check_dataset_entry(name: str, d: DatasetEntry, where: str | Path) -> None:
         _expect(isinstance(getattr(d, key), dict), f"{at}.{key}", "a JSON object", getattr(d, key), where)
     _expect(isinstance(d.synthetic, bool), f"{at}.synthetic", "true or false", d.synthetic, where)
     _expect(d.format in FORMATS, f"{at}.format", " or ".join(FORMATS), d.format, where)
+
+
+def _columns(raw: dict[str, Any], where: str | Path) -> dict[str, list[dict[str, Any]]]:
+    """The manifest's ``columns``: per file kind, a list of objects, each with a ``name`` and a ``type`` (text);
+    what else they say is descriptive (unit, shape, ...) and kept as it is."""
+    for kind, cols in raw.items():
+        _expect(kind in _KINDS, f"columns.{kind}", f"a file kind ({', '.join(_KINDS)})", kind, where)
+        _expect(isinstance(cols, list), f"columns.{kind}", "a list of columns", cols, where)
+        for i, c in enumerate(cols):
+            ok = isinstance(c, dict) and all(isinstance(c.get(k), str) for k in ("name", "type"))
+            _expect(ok, f"columns.{kind}[{i}]", "an object with a name and a type", c, where)
+    return {kind: [dict(c) for c in cols] for kind, cols in raw.items()}
 
 
 def _check_frame_setting(name: str, fs: object, where: str | Path) -> None:

@@ -2,12 +2,20 @@
 
 Errors name the file and, in a text format, the line (1-based): a byte that does not decode,
 a JSON syntax error, a value beyond the schema's plausibility limits (:func:`unihumotion.schema.limits`).
+
+Every text file may be gzip-compressed (``walking_1.txt.gz``): :func:`read_bytes`, :func:`read_text`,
+:func:`numbered_lines` and :func:`load_json` decompress it, and line numbers are those of the decompressed text.
+Converters list raw files with :func:`raw_files` and name sequences with :func:`raw_stem` / :func:`raw_name`, so
+``S1/walking_1.txt.gz`` is the sequence ``S1/walking_1``, exactly as ``S1/walking_1.txt``.
 """
 
 from __future__ import annotations
 
+import gzip
+import io
 import json
 import re
+import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -22,12 +30,77 @@ def line_of_offset(data: bytes, offset: int) -> int:
     return data.count(b"\n", 0, max(0, offset)) + 1
 
 
-def read_text(path: Path, encoding: str = "utf-8") -> str:
-    """The whole file as text; unreadable or undecodable files raise FormatError naming the file (and line)."""
+GZIP_SUFFIX = ".gz"
+
+
+def is_gzip(path: str | Path) -> bool:
+    """True for a file named ``*.gz`` (read decompressed by this module's readers)."""
+    name = Path(path).name
+    return name.endswith(GZIP_SUFFIX) and len(name) > len(GZIP_SUFFIX)
+
+
+def raw_name(path: str | Path) -> str:
+    """A raw file's name without its ``.gz``: ``walking_1.txt.gz`` and ``walking_1.txt`` give ``walking_1.txt``."""
+    name = Path(path).name
+    return name[: -len(GZIP_SUFFIX)] if is_gzip(path) else name
+
+
+def raw_stem(path: str | Path) -> str:
+    """The stem of :func:`raw_name` (``walking_1``): what names a sequence, compressed or not."""
+    return Path(raw_name(path)).stem
+
+
+def raw_suffix(path: str | Path) -> str:
+    """The suffix of :func:`raw_name` (``.txt`` for ``walking_1.txt.gz``), for format checks."""
+    return Path(raw_name(path)).suffix
+
+
+def plain_path(path: str | Path) -> Path:
+    """``path`` with its ``.gz`` removed (the file it would be uncompressed)."""
+    return Path(path).with_name(raw_name(path))
+
+
+def raw_files(folder: Path, pattern: str, recursive: bool = False) -> list[Path]:
+    """The paths under ``folder`` matching ``pattern`` (``*.txt``) plain or gzipped (``*.txt.gz``), in the order of
+    their names without ``.gz`` (so a gzipped tree lists as its plain twin). A file present both plain and
+    gzipped is refused with one line naming both (the same sequence twice)."""
+    find = folder.rglob if recursive else folder.glob
+    found = sorted(set(find(pattern)) | set(find(pattern + GZIP_SUFFIX)), key=lambda p: (plain_path(p), p))
+    check_gzip_twins(found)
+    return found
+
+
+def check_gzip_twins(paths: Iterable[Path]) -> None:
+    """Refuse ``x.txt`` and ``x.txt.gz`` side by side: they would give the same sequence twice."""
+    seen: dict[Path, Path] = {}
+    for p in paths:
+        key = plain_path(p)
+        if key in seen:
+            a, b = sorted((seen[key], Path(p)), key=lambda q: (is_gzip(q), str(q)))
+            raise FormatError(f"duplicate sequence: {b} is its gzipped twin (keep one of the two)", a)
+        seen[key] = Path(p)
+
+
+def read_bytes(path: Path) -> bytes:
+    """The file's bytes, decompressed when it is named ``*.gz``; an unreadable file or a corrupt or truncated
+    gzip stream raises FormatError naming the file."""
     try:
         data = Path(path).read_bytes()
     except OSError as err:
         raise FormatError(f"cannot read: {err.strerror or err}", path) from None
+    if not is_gzip(path):
+        return data
+    try:
+        return gzip.decompress(data)
+    except (gzip.BadGzipFile, EOFError, zlib.error) as err:
+        detail = " ".join(str(err).split()) or type(err).__name__
+        raise FormatError(f"corrupt or truncated gzip file ({detail})", path) from None
+
+
+def read_text(path: Path, encoding: str = "utf-8") -> str:
+    """The whole file as text (decompressed if ``*.gz``); unreadable or undecodable files raise FormatError naming
+    the file (and line)."""
+    data = read_bytes(path)
     try:
         return data.decode(encoding)
     except UnicodeDecodeError as err:
@@ -59,9 +132,14 @@ _UNDECODED = re.compile("[\udc80-\udcff]")  # what ``errors="surrogateescape"`` 
 
 def numbered_lines(path: Path, encoding: str = "utf-8") -> Iterator[tuple[int, str]]:
     """(line number, line) pairs, streamed (universal newlines); an undecodable byte raises FormatError naming
-    the line that holds it (a strict decoder would fail on the whole buffered block, at an earlier line)."""
+    the line that holds it (a strict decoder would fail on the whole buffered block, at an earlier line).
+
+    A ``*.gz`` file is decompressed whole first, so a corrupt stream is reported as such before any line is
+    parsed (its CRC is only checked at the end), and the line numbers are those of the decompressed text."""
     try:
-        with open(path, encoding=encoding, errors="surrogateescape") as fh:
+        opened = (io.TextIOWrapper(io.BytesIO(read_bytes(path)), encoding=encoding, errors="surrogateescape")
+                  if is_gzip(path) else open(path, encoding=encoding, errors="surrogateescape"))
+        with opened as fh:
             for lineno, line in enumerate(fh, 1):
                 if _UNDECODED.search(line):
                     raise FormatError(f"not {encoding.upper()} text", path, lineno)
@@ -105,10 +183,13 @@ def _short(value: Any) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-def check_unique(names: Iterable[str], root: Path, what: str = "sequence name") -> None:
-    """Refuse two raw sources that would give the same sequence name."""
-    seen: set[str] = set()
-    for n in names:
+def check_unique(names: Iterable[str], root: Path, what: str = "sequence name",
+                 sources: Iterable[str | Path] | None = None) -> None:
+    """Refuse two raw sources that would give the same sequence name; with ``sources`` (the file of each name,
+    in the same order) the line names both files."""
+    seen: dict[str, str | Path | None] = {}
+    for n, src in zip(names, sources) if sources is not None else ((n, None) for n in names):
         if n in seen:
-            raise FormatError(f"two raw sources give the same {what} {n!r}", root)
-        seen.add(n)
+            both = f": {seen[n]} and {src}" if src is not None else ""
+            raise FormatError(f"two raw sources give the same {what} {n!r}{both}", root)
+        seen[n] = src

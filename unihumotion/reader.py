@@ -24,7 +24,14 @@ from .errors import UnihumotionError
 from .manifest import Manifest, ShardEntry
 from .paths import inside
 from .schema import FrameSetting, exact_fps, get_schema
-from .shards import MANIFEST, read_parquet_footer, read_track_shard, read_window_table, sha256_file
+from .shards import (
+    MANIFEST,
+    legacy_scene_schema,
+    read_parquet_footer,
+    read_track_shard,
+    read_window_table,
+    sha256_file,
+)
 from .tables import DenseSequence, table_to_dense
 
 MODEL_MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
@@ -471,7 +478,8 @@ def check_shard(out: str | Path, s: ShardEntry, verify: bool = False) -> Path:
         schema = get_schema()
         want = {"tracks": schema.track_arrow_schema, "windows": schema.window_arrow_schema,
                 "scenes": schema.scene_arrow_schema}[s.kind]()
-        if not found.equals(want, check_metadata=False):
+        legacy = s.kind == "scenes" and found.equals(legacy_scene_schema(), check_metadata=False)  # 1.2 sub_tags
+        if not found.equals(want, check_metadata=False) and not legacy:
             raise UnihumotionError(f"columns differ from the {s.kind} schema: {found.names}; {hint}", path)
         _check_rows(out, s, path, rows)
     if verify:

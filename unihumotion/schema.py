@@ -21,7 +21,13 @@ from .errors import SchemaVersionError, UnihumotionError
 
 SCHEMA_FILE = "unihumotion-1.0.json"
 
-_ARROW_TYPES = {"string": pa.string(), "int64": pa.int64(), "float64": pa.float64(), "float32": pa.float32()}
+_ARROW_TYPES = {"string": pa.string(), "int64": pa.int64(), "float64": pa.float64(), "float32": pa.float32(),
+                "list<int64>": pa.list_(pa.int64())}
+
+
+def _json(value: object) -> bytes:
+    """A metadata value as compact, deterministic JSON (bytes)."""
+    return json.dumps(value, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
 
 
 def exact_fps(fps: float | Fraction | int, what: str = "fps") -> Fraction:
@@ -55,6 +61,7 @@ class Modality:
     description: str
     auxiliary: bool = False
     angle_components: tuple[str, ...] = ()
+    per_joint: bool = False  # the first axis of ``shape`` runs over the unified joints
 
     @property
     def size(self) -> int:
@@ -71,6 +78,33 @@ class Modality:
 
     def arrow_type(self) -> pa.DataType:
         return pa.list_(pa.field("item", _ARROW_TYPES[self.dtype]), self.size)
+
+    def type_label(self) -> str:
+        """The column type as the docs and the manifest write it: ``fixed_size_list<float32>[117]``."""
+        return f"fixed_size_list<{self.dtype}>[{self.size}]"
+
+    def describe(self, joints: tuple[str, ...]) -> dict[str, Any]:
+        """What the files say about this modality (Parquet field metadata, HDF5 attributes, the manifest):
+        unit, per-row shape, component names, description and, for a per-joint modality, the joint names."""
+        out: dict[str, Any] = {"unit": self.unit, "shape": list(self.shape), "components": list(self.components),
+                               "description": self.description}
+        if self.per_joint:
+            out["joints"] = list(joints)
+        return out
+
+
+@dataclass(frozen=True)
+class Column:
+    """A key, window or scene column: name, type (a key of the schema's arrow types), unit and description."""
+
+    name: str
+    dtype: str
+    unit: str = ""
+    doc: str = ""
+
+    def describe(self) -> dict[str, Any]:
+        """Unit (where it has one) and description, as the files and the manifest carry them."""
+        return ({"unit": self.unit} if self.unit else {}) | {"description": self.doc}
 
 
 @dataclass(frozen=True)
@@ -195,6 +229,7 @@ class Schema:
     max_fps: int
     table1_order: tuple[str, ...]
     limits: Limits
+    columns: dict[str, Column] = field(default_factory=dict, repr=False)  # "key.frame", "window.fps", "scene.tag"
 
     @property
     def major(self) -> int:
@@ -228,19 +263,45 @@ class Schema:
         """The largest plausible magnitude of a value of ``modality`` (from its unit and the schema's limits)."""
         return self.limits.for_unit(self.modality(modality).unit)
 
+    def modality_metadata(self, name: str) -> dict[str, Any]:
+        """What a file says about modality ``name``: unit, shape, components, description, joints if per joint."""
+        return self.modality(name).describe(self.joints)
+
+    def _column_fields(self, group: str, columns: tuple[tuple[str, str], ...]) -> list[pa.Field]:
+        return [pa.field(n, _ARROW_TYPES[t], nullable=False, metadata=_field_metadata(self.columns[f"{group}.{n}"]
+                                                                                     .describe()))
+                for n, t in columns]
+
     def track_arrow_schema(self) -> pa.Schema:
-        fields = [pa.field(n, _ARROW_TYPES[t], nullable=False) for n, t in self.key_columns]
-        fields += [pa.field(m.name, m.arrow_type(), nullable=True) for m in self.modalities.values()]
+        """Key columns, then one fixed-size list per modality; every field's metadata says what it holds
+        (``unit``, ``shape``, ``components``, ``joints``, ``description``, each value JSON)."""
+        fields = self._column_fields("key", self.key_columns)
+        fields += [pa.field(m.name, m.arrow_type(), nullable=True, metadata=_field_metadata(m.describe(self.joints)))
+                   for m in self.modalities.values()]
         return pa.schema(fields, metadata={b"unihumotion.schema_version": self.version.encode()})
 
     def window_arrow_schema(self) -> pa.Schema:
-        fields = [pa.field(n, _ARROW_TYPES[t], nullable=False) for n, t in self.window_columns]
+        fields = self._column_fields("window", self.window_columns)
         return pa.schema(fields, metadata={b"unihumotion.schema_version": self.version.encode()})
 
     def scene_arrow_schema(self) -> pa.Schema:
         """Benchmark scenes defined by the source (Trajnet++ scene records): window columns, then scene columns."""
-        fields = [pa.field(n, _ARROW_TYPES[t], nullable=False) for n, t in self.window_columns + self.scene_columns]
+        fields = self._column_fields("window", self.window_columns) + self._column_fields("scene", self.scene_columns)
         return pa.schema(fields, metadata={b"unihumotion.schema_version": self.version.encode()})
+
+    def manifest_columns(self) -> dict[str, list[dict[str, Any]]]:
+        """The columns of each file kind (tracks, windows, scenes) as the manifest lists them: name, type, and
+        what the file's field metadata says (unit, shape, components, description; not the joint names, which
+        the per-joint fields carry)."""
+        def plain(group: str, columns: tuple[tuple[str, str], ...]) -> list[dict[str, Any]]:
+            return [{"name": n, "type": t} | self.columns[f"{group}.{n}"].describe() for n, t in columns]
+
+        tracks = plain("key", self.key_columns) + [
+            {"name": m.name, "type": m.type_label()} | {k: v for k, v in m.describe(self.joints).items()
+                                                        if k != "joints"}
+            for m in self.modalities.values()]
+        windows = plain("window", self.window_columns)
+        return {"tracks": tracks, "windows": windows, "scenes": windows + plain("scene", self.scene_columns)}
 
 
 def _build(raw: dict[str, Any], origin: str) -> Schema:
@@ -259,9 +320,22 @@ def _build(raw: dict[str, Any], origin: str) -> Schema:
                 description=m.get("description", ""),
                 auxiliary=bool(m.get("auxiliary", False)),
                 angle_components=tuple(m.get("angle_components", ())),
+                per_joint=bool(m.get("per_joint", False)),
             )
             for name, m in raw["modalities"].items()
         }
+        for m in modalities.values():
+            if m.per_joint and (not m.shape or m.shape[0] != len(joints)):
+                raise UnihumotionError(f"modality {m.name!r} is per joint but its shape {list(m.shape)} does not "
+                                       f"start with the {len(joints)} joints", origin)
+        groups = {"key": raw["key_columns"], "window": raw["window_columns"], "scene": raw.get("scene_columns", ())}
+        columns = {}
+        for group, cols in groups.items():
+            for c in cols:
+                if c["dtype"] not in _ARROW_TYPES:
+                    raise UnihumotionError(f"{group} column {c['name']!r}: unknown dtype {c['dtype']!r}; known: "
+                                           f"{', '.join(_ARROW_TYPES)}", origin)
+                columns[f"{group}.{c['name']}"] = Column(c["name"], c["dtype"], c.get("unit", ""), c.get("doc", ""))
         settings = {
             name: FrameSetting(name, float(s["obs_seconds"]), float(s["pred_seconds"]), exact_fps(s["fps"]),
                                s.get("description", ""))
@@ -302,9 +376,16 @@ def _build(raw: dict[str, Any], origin: str) -> Schema:
             max_fps=int(raw["max_fps"]),
             table1_order=tuple(raw.get("table1_order", datasets)),
             limits=_limits(raw["limits"], origin),
+            columns=columns,
         )
     except (KeyError, TypeError, ValueError) as err:
         raise UnihumotionError(f"malformed schema file: {err!r}", origin) from None
+
+
+def _field_metadata(described: dict[str, Any]) -> dict[bytes, bytes]:
+    """Parquet field metadata, in the given order: text as it is (``unit`` ``m``, ``description``), lists as JSON
+    arrays (``shape`` ``[39,3]``, ``components``, ``joints`` ``["pelvis",...]``)."""
+    return {k.encode(): v.encode("utf-8") if isinstance(v, str) else _json(v) for k, v in described.items()}
 
 
 def _limits(raw: dict[str, Any], origin: str) -> Limits:

@@ -6,6 +6,7 @@ Path templates live here and nowhere else.
 from __future__ import annotations
 
 import hashlib
+import re
 from pathlib import Path
 
 import numpy as np
@@ -157,17 +158,33 @@ def write_dense_h5(h5, d: DenseSequence) -> None:
     go through :func:`h5_group_name` so any name (``S1/walking_1``) is one group, read back exactly."""
     import h5py
 
+    schema = get_schema()
     grp = _h5_child(_h5_child(_h5_child(h5, d.dataset), d.split), d.sequence)
     grp.create_dataset("agent", data=d.agents, **_H5_OPTS)
     grp.create_dataset("agent_type", data=d.agent_types.astype(object), dtype=h5py.string_dtype(), **_H5_OPTS)
-    grp.create_dataset("frame", data=d.frames, **_H5_OPTS)
-    grp.create_dataset("time", data=d.time, **_H5_OPTS)
+    for key, values in (("frame", d.frames), ("time", d.time)):
+        _h5_describe(grp.create_dataset(key, data=values, **_H5_OPTS), schema.columns[f"key.{key}"].describe())
     grp.create_dataset("row_present", data=d.row, **_H5_OPTS)
-    schema = get_schema()
     for name, arr in d.data.items():
         shape = (arr.shape[0], arr.shape[1], *schema.modalities[name].shape)
-        grp.create_dataset(name, data=arr.reshape(shape), compression="gzip", compression_opts=4, shuffle=True, **_H5_OPTS)
+        ds = grp.create_dataset(name, data=arr.reshape(shape), compression="gzip", compression_opts=4, shuffle=True,
+                                **_H5_OPTS)
+        _h5_describe(ds, schema.modality_metadata(name))
         grp.create_dataset(f"{name}_present", data=d.present[name], **_H5_OPTS)
+
+
+def _h5_describe(ds, described: dict) -> None:
+    """What the Parquet field metadata says, as HDF5 attributes: text as text, ``shape`` as integers, name lists
+    (``components``, ``joints``) as arrays of text. An array's axes are (agent, frame, *shape)."""
+    import h5py
+
+    for key, value in described.items():
+        if isinstance(value, str):
+            ds.attrs[key] = value
+        elif key == "shape":
+            ds.attrs[key] = np.asarray(value, dtype=np.int64)
+        else:
+            ds.attrs.create(key, np.asarray(value, dtype=object), dtype=h5py.string_dtype())
 
 
 def read_dense_h5(path: Path) -> list[DenseSequence]:
@@ -207,11 +224,45 @@ def read_track_shard(path: Path, columns: list[str] | None = None) -> pa.Table:
 
 
 def read_window_table(path: Path) -> pa.Table:
-    """A window (or scene) index file as an Arrow table; a damaged file is the project's one-line error."""
+    """A window (or scene) index file as an Arrow table; a damaged file is the project's one-line error.
+    A scene table of schema 1.2 comes back as 1.3 has it (see :func:`upgrade_scene_table`)."""
     try:
-        return pq.read_table(path)
+        table = pq.read_table(path)
     except (OSError, pa.ArrowException, ValueError) as err:
         raise UnihumotionError(f"cannot read window file: {_one_line(err)}", path) from None
+    return upgrade_scene_table(table, path)
+
+
+def legacy_scene_schema() -> pa.Schema:
+    """The columns of a schema 1.2 scene table: those of 1.3, with ``sub_tags`` a comma-separated string."""
+    schema = get_schema().scene_arrow_schema()
+    i = schema.get_field_index("sub_tags")
+    return schema.set(i, pa.field("sub_tags", pa.string(), nullable=False))
+
+
+_SUB_TAGS = re.compile(r"\s*-?\d{1,19}\s*")
+
+
+def upgrade_scene_table(table: pa.Table, path: Path | str | None = None) -> pa.Table:
+    """A schema 1.2 scene table (``sub_tags`` a comma-separated string, ``"1,2"``, ``""`` for none) with
+    ``sub_tags`` as the list of integers that schema 1.3 writes; any other table is returned unchanged. A value
+    that is not integers (within the schema's id limit) separated by commas is one line naming the file and row."""
+    if "sub_tags" not in table.column_names or not pa.types.is_string(table.schema.field("sub_tags").type):
+        return table
+    big = get_schema().limits.max_id
+    lists: list[list[int]] = []
+    for row, value in enumerate(table.column("sub_tags").to_pylist()):
+        text = value or ""
+        parts = text.split(",") if text.strip() else []
+        if not all(_SUB_TAGS.fullmatch(v) and abs(int(v)) <= big for v in parts):
+            shown = text if len(text) <= 40 else text[:37] + "..."
+            raise UnihumotionError(f"row {row}: sub_tags {shown!r} is not integers separated by commas (a schema "
+                                   "1.2 scene table); convert the dataset again "
+                                   "(`unihumotion convert DATASET RAW OUT --overwrite`)", path)
+        lists.append([int(v) for v in parts])
+    field = get_schema().scene_arrow_schema().field("sub_tags")
+    i = table.schema.get_field_index("sub_tags")
+    return table.set_column(i, field, pa.array(lists, field.type))
 
 
 def read_parquet_footer(path: Path) -> tuple[int, pa.Schema]:

@@ -122,6 +122,6 @@ def scene_table(scenes: list[SourceScene], sequence: str, tracks: pa.Table, sett
     columns = _window_columns(dataset, split, [sequence] * len(kept), ego[ok], start[ok], setting) + [
         pa.array([s.scene_id for s in kept], pa.int64()),
         pa.array([s.tag for s in kept], pa.int64()),
-        pa.array([",".join(map(str, s.sub_tags)) for s in kept], pa.string()),
+        pa.array([list(s.sub_tags) for s in kept], out_schema.field("sub_tags").type),
     ]
     return pa.Table.from_arrays(columns, schema=out_schema), int((~ok).sum())

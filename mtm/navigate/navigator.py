@@ -2,10 +2,11 @@
 
 The robot is holonomic, of radius 0.3 m and preferred speed 1 m/s; each control step it sets a new velocity
 
-    v' = clip(v + dt * (k (v_pref e_goal - v) + F_now + F_pred), v_pref)
+    v' = clip(v + dt * (k (v_pref e_goal - v) + sum_i F_i), v_pref)
 
-as CrowdNav++'s social-force policy does: ``k (v_pref e_goal - v)`` relaxes towards the desired velocity, and each
-human i at distance d_i pushes with ``A exp((r_i + r - d_i) / B) n_i`` (n_i the unit vector from the human to the
+as CrowdNav++'s social-force policy does: ``k (v_pref e_goal - v)`` relaxes towards the desired velocity (slower
+within one step of the goal, so as not to overshoot it), and without a predictor each human i at distance d_i
+pushes with ``F_i = f(x - h_i) = A exp((r_i + r - d_i) / B) n_i`` (n_i the unit vector from the human to the
 robot). With a predictor, the predicted positions p_ik of human i at tau_k seconds ahead (k = 1..H) push too,
 each on the point where the robot will be then if it keeps its velocity, x_k = x + v tau_k (stopping at the
 goal), with the same kernel, weighted by time; the current position is the tau_0 = 0 term of the same sum:

@@ -2,8 +2,12 @@
 
 Each one sees the humans only as the robot does: their positions at every control step up to now. A learned or
 constant-velocity predictor observes them at its own frame setting (the checkpoint's; ``trajnetpp`` for ``cv``:
-9 frames at 2.5 fps), linearly resampled from the 0.25 s control step, the last observed frame being now; frames
-before the episode began are absent. It returns every human's positions at the setting's future frames.
+9 frames at 2.5 fps), linearly resampled from the 0.25 s control step, the last observed frame being now. Frames
+before the episode began hold each human at its start, as if it had stood there: the model is trained on windows
+whose observed frames are all present, and an ego that shows only its last one or two frames is far outside them
+(with such frames absent instead, its error over the first 2.5 s of an episode was twice as large and most of
+its collisions fell there: docs/navigation.md).
+It returns every human's positions at the setting's future frames.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ PREDICTORS = ("none", "cv", "oracle", "mtm")
 def resample_history(history: np.ndarray, dt: float, fps: float, frames: int) -> np.ndarray:
     """The last ``frames`` frames at ``fps`` (F, N, 2), oldest first, ending at the last row of ``history``
     (T, N, 2), which holds positions every ``dt`` seconds from t = 0. Linear interpolation in time; a frame
-    before t = 0 is NaN."""
+    before t = 0 holds the position at t = 0 (the humans stood at their starts before the episode began)."""
     k = len(history) - 1
     ratio = 1.0 / (fps * dt)  # control steps per predictor frame
     idx = k - ratio * np.arange(frames - 1, -1, -1)  # fractional rows, oldest first
@@ -33,9 +37,7 @@ def resample_history(history: np.ndarray, dt: float, fps: float, frames: int) ->
     frac = np.clip(idx - lo, 0.0, 1.0)[:, None, None]
     frac = np.where(frac < 1e-9, 0.0, frac)
     lo_c, hi_c = np.clip(lo, 0, k), np.clip(lo + 1, 0, k)
-    out = history[lo_c] * (1 - frac) + history[hi_c] * frac
-    out[idx < -1e-9] = np.nan
-    return out
+    return history[lo_c] * (1 - frac) + history[hi_c] * frac
 
 
 def positions_at(humans: np.ndarray, dt: float, times: np.ndarray) -> np.ndarray:

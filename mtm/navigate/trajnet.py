@@ -3,7 +3,10 @@
 Each episode is one file, ``RAW/<split>/crowdnav_<kind><humans>_s<seed>_e<index>.ndjson``: the humans' tracks
 over the time limit, resampled from the 0.25 s step to Trajnet++'s 2.5 fps (linear interpolation, frame step 1,
 positions rounded to 0.01 m as the official files are), then one scene record per moving primary pedestrian
-every ``SCENE_STRIDE`` frames (21 frames: 9 observed, 12 predicted). Every fifth episode (index 4, 9, ...) goes to
+every ``SCENE_STRIDE`` frames (21 frames: 9 observed, 12 predicted). Each track begins with ``LEAD_FRAMES`` (8,
+3.2 s) frames of the human standing at its start, so frame 8 is the episode's t = 0: that is the history the
+navigator's predictors see early in an episode (``mtm.navigate.predictors.resample_history``), and a model
+trained on these files has seen it. Every fifth episode (index 4, 9, ...) goes to
 ``test/``, the others to ``train/``, so the split is 80/20 whatever the count. ``unihumotion convert trajnetpp
 RAW OUT`` reads the tree as it is.
 
@@ -33,6 +36,7 @@ from .scenario import Episode, Scenario, make_episode
 FPS = 2.5
 OBS, PRED = 9, 12
 SCENE_STRIDE = 4  # frames between two scenes of the same primary pedestrian (1.6 s)
+LEAD_FRAMES = OBS - 1  # frames of standing at the start before the episode's t = 0
 
 
 def split_of(index: int) -> str:
@@ -57,9 +61,12 @@ def scene_tag(track: np.ndarray, others: np.ndarray) -> int:
 
 
 def episode_records(episode: Episode) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[TrajnetScene]]:
-    """(frames, agents, xy (rows, 2), scene records) of one episode at 2.5 fps over its time limit."""
+    """(frames, agents, xy (rows, 2), scene records) of one episode at 2.5 fps: the lead-in, then its time
+    limit."""
     n_frames = int(np.floor(episode.scenario.time_limit * FPS + 1e-9)) + 1
     xy = np.round(positions_at(episode.humans, episode.dt, np.arange(n_frames) / FPS), 2)  # (F, N, 2)
+    xy = np.concatenate([np.repeat(xy[:1], LEAD_FRAMES, axis=0), xy])  # standing at the start before t = 0
+    n_frames = len(xy)
     n = xy.shape[1]
     frames = np.repeat(np.arange(n_frames), n)
     agents = np.tile(np.arange(n), n_frames)
@@ -96,7 +103,8 @@ def simulate_tree(out: str | Path, count: int, seed: int, scenario: Scenario,
                 progress(i + 1)
         meta = {"generator": "mtm navigate simulate", "episodes": count, "seed": seed, "scenario": scenario.kind,
                 "humans": scenario.humans, "human_model": scenario.human_model, "time_limit": scenario.time_limit,
-                "dt": scenario.dt, "fps": FPS, "split": "episode index % 5 == 4 -> test", **counts}
+                "dt": scenario.dt, "fps": FPS, "lead_frames": LEAD_FRAMES,
+                "split": "episode index % 5 == 4 -> test", **counts}
         with writing(tmp):
             tmp.mkdir(parents=True, exist_ok=True)
             (tmp / "simulation.json").write_text(json.dumps(meta, indent=2) + "\n")

@@ -1,0 +1,292 @@
+"""The experiment runner and its report: every shipped recipe end to end with --quick (synthetic data), skipping
+finished runs, resuming a killed training, budgets, recipe errors, few-shot subsets, the LSTM baseline, tables."""
+
+from __future__ import annotations
+
+import copy
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from mtm.cli import main
+from mtm.config import ConfigError, load_config
+from mtm.data import Source, open_data, prepare, subset_sources
+from mtm.experiment import Runner, data_fingerprint, load_recipe, make_quick_data, plan, shipped_recipes
+from mtm.losses import compute_loss
+from mtm.lstm import LSTMBaseline
+from mtm.report import write_report
+from mtm.synthetic import FakeWindowSet
+from mtm.train import train
+
+torch.set_num_threads(1)
+
+RECIPES = ("few-shot", "h36m", "masking", "pose-for-trajectory", "pretrained-vs-specific")
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def quick_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    names = sorted({d for r in RECIPES for d in load_recipe(r).datasets()})
+    return make_quick_data(tmp_path_factory.mktemp("experiment") / "data", names)
+
+
+def _invoke(*args: object):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def _one_line_error(r) -> str:
+    """The one error line of a failed command (after what it printed of its plan, if anything), exit 2."""
+    lines = r.output.strip().splitlines()
+    errors = [x for x in lines if x.startswith("error: ")]
+    assert r.exit_code == 2 and len(errors) == 1 and lines[-1] == errors[0] and "Traceback" not in r.output, r.output
+    return errors[0]
+
+
+def test_every_recipe_runs_quick_keeps_finished_runs_and_reports(quick_data: Path, tmp_path: Path) -> None:
+    assert set(shipped_recipes()) == set(RECIPES)
+    out = tmp_path / "runs"
+    counts, outputs = {}, {}
+    for name in RECIPES:
+        r = _invoke("experiment", name, "--data", quick_data, "--out", out, "--quick")
+        assert r.exit_code == 0, r.output
+        outputs[name] = r.output
+        counts[name] = len(re.findall(r"^\[\d+/\d+\] \S+: samples", r.output, re.M))
+        assert counts[name] == len(list(out.glob(f"{name}.*/result.json")))
+    for path in out.glob("*/result.json"):
+        obj = json.loads(path.read_text())
+        keys = {"experiment", "task", "variant", "model", "n", "seed", "recipe", "steps", "minutes", "spec_key",
+                "samples", "test_split"}
+        assert keys <= set(obj), (path, keys - set(obj))
+        assert path.parent.name.startswith(obj["experiment"] + ".") and obj["samples"] > 0 and obj["quick"]
+        assert obj["steps"] >= 1 if obj["model"] in ("mtm", "lstm") else obj["steps"] == 0
+        assert obj["ade"] is not None or obj["action_mean"]["mpjpe_ms"]["1000"] is not None
+        assert obj["recipe"]["tables"]["task"][obj["task"]]
+        text = path.read_text()
+        assert str(tmp_path) not in text and str(Path(__file__).resolve().parents[1]) not in text  # no machine paths
+    few = [json.loads(p.read_text()) for p in out.glob("few-shot.*/result.json")]
+    assert {r["variant"] for r in few} == {"pretrained", "scratch", "lstm", "cv"}
+    assert {(r["n"], r["seed"]) for r in few if r["variant"] == "pretrained"} == {(4, 0), (4, 1), (8, 0), (8, 1)}
+    assert all(r["pretrain"]["steps"] >= 1 for r in few if r["variant"] == "pretrained")
+    assert "trajnetpp/train/trajnetpp scenes (4)" in outputs["few-shot"]  # N scene records, not every window
+    # one pre-training trained once and reused by the experiments that start from it
+    assert len(list((out / "train").glob("pretrain-dynamic-*"))) == 1
+    assert "training pretrain-dynamic" not in outputs["pretrained-vs-specific"]
+    assert (out / "train" / ".gitignore").read_text().strip().endswith("*")
+    # robustness variants score the trained T + 3D P models, they train nothing
+    noisy = json.loads((out / "pose-for-trajectory.h36m.t-pose3d-noise50.s0" / "result.json").read_text())
+    clean = json.loads((out / "pose-for-trajectory.h36m.t-pose3d.s0" / "result.json").read_text())
+    assert noisy["checkpoint"] == clean["checkpoint"] and noisy["pose_noise_std_mm"] == 50.0
+
+    # started again: every finished run is kept, nothing trains or is rewritten
+    stamps = {p: p.stat().st_mtime_ns for p in out.glob("*/result.json")}
+    r = _invoke("experiment", "few-shot", "--data", quick_data, "--out", out, "--quick")
+    assert r.exit_code == 0, r.output
+    assert r.output.count("done before, kept") == counts["few-shot"] and "  training " not in r.output
+    assert all(p.stat().st_mtime_ns == t for p, t in stamps.items())
+
+    rep = tmp_path / "report"
+    r = _invoke("report", out, "--out", rep)
+    assert r.exit_code == 0, r.output
+    md = (rep / "report.md").read_text()
+    for name in RECIPES:
+        assert f"## {name}: " in md
+    assert "| cv (floor) |" in md and "| zero-velocity (floor) |" in md and "*HRI (Mao et al. 2020), published*" in md
+    assert "--quick: synthetic data" in md and "Claims:" in md
+    groups = {(j["experiment"], j["task"]) for j in (json.loads(p.read_text()) for p in out.glob("*/result.json"))}
+    pngs = sorted(rep.glob("*.png"))
+    assert {p.name for p in pngs} == {f"{e}.{t}.png" for e, t in groups}
+    assert all(p.read_bytes()[:8] == PNG for p in pngs) and "![few-shot trajnetpp](few-shot.trajnetpp.png)" in md
+
+
+def test_a_killed_training_resumes_from_its_last_checkpoint(quick_data: Path, tmp_path: Path) -> None:
+    ds = open_data(quick_data)
+    p = plan(load_recipe("few-shot"), quick=True, seeds=1, fingerprint=lambda names: data_fingerprint(ds, names))
+    u = next(u for u in p.units if u.label == "pretrain-dynamic")
+    folder = tmp_path / "train" / u.folder
+    killed = train(ds, copy.deepcopy(u.cfg), folder, datasets=u.datasets, setting=u.setting, max_steps=u.max_steps,
+                   stop_after=1, progress=False, log=lambda *_: None)  # what a kill after step 1 leaves
+    assert killed["stopped"] and (folder / "last.pt").is_file() and not (folder / "done.json").exists()
+    lines: list[str] = []
+    done = Runner(p, ds, tmp_path, log=lines.append).train(u)
+    assert any(line.strip().startswith(f"resuming {u.folder}") for line in lines), lines
+    assert done["steps"] == u.max_steps == 2 and json.loads((folder / "done.json").read_text())["key"] == u.key
+    steps = [json.loads(x).get("step") for x in (folder / "metrics.jsonl").read_text().splitlines()]
+    assert [s for s in steps if s is not None][:2] == [1, 2]  # the first segment's log is kept, then step 2
+    again: list[str] = []
+    assert Runner(p, ds, tmp_path, log=again.append).train(u) == done and not again  # done: reused as it is
+
+
+def test_a_changed_recipe_is_refused_and_its_results_are_kept(quick_data: Path, tmp_path: Path) -> None:
+    recipe = tmp_path / "h36m.toml"
+    text = (Path(__file__).resolve().parents[1] / "mtm" / "experiments" / "h36m.toml").read_text()
+    recipe.write_text(text)
+    out = tmp_path / "runs"
+    assert _invoke("experiment", recipe, "--data", quick_data, "--out", out, "--quick").exit_code == 0
+    before = {p: p.read_bytes() for p in out.glob("*/result.json")}
+    assert text.count('windows = "hri256"') == 1
+    recipe.write_text(text.replace('windows = "hri256"', 'windows = "all"'))  # another evaluation: another spec
+    r = _invoke("experiment", recipe, "--data", quick_data, "--out", out, "--quick")
+    assert "result.json: made by another recipe" in _one_line_error(r)
+    assert "  training " not in r.output and "[1/4]" not in r.output  # refused before anything runs
+    assert {p: p.read_bytes() for p in out.glob("*/result.json")} == before
+
+
+def test_budgets_scale_with_minutes_and_the_suite_fits_two_hours() -> None:
+    plans = {name: plan(load_recipe(name)) for name in RECIPES}
+    shared = [{u.key for u in plans[n].units if u.label == "pretrain-dynamic"} for n in ("few-shot",
+                                                                                       "pretrained-vs-specific")]
+    assert shared[0] == shared[1] and len(shared[0]) == 1  # the same pre-training, trained once
+    distinct = {u.key: u.minutes for p in plans.values() for u in p.units}
+    assert sum(distinct.values()) <= 105  # training minutes of the whole suite; about 15 more for data and evaluation
+    h36m = plans["h36m"]
+    assert len(h36m.units) == 1 and h36m.units[0].minutes == 30.0  # two tasks (256 windows, all) share one training
+    few = plans["few-shot"]
+    scaled = plan(load_recipe("few-shot"), minutes=few.minutes / 2)
+    assert len(scaled.units) == len(few.units)
+    assert all(s.minutes == pytest.approx(d.minutes / 2) for s, d in zip(scaled.units, few.units))
+    full = plan(load_recipe("few-shot"), minutes=0)
+    pre = next(u for u in full.units if u.label == "pretrain-dynamic")
+    assert all(u.minutes == 0 for u in full.units) and pre.cfg.model.d_model == load_config("pretrain").model.d_model
+    assert next(u for u in few.units if u.label == "pretrain-dynamic").cfg.model.d_model == 64  # capped: CPU size
+    other = plan(load_recipe("few-shot"), fingerprint=lambda names: "other data")
+    assert {u.key for u in other.units}.isdisjoint({u.key for u in few.units})
+
+
+BASE = """[experiment]
+seeds = 1
+
+[task.t]
+dataset = "trajnetpp"
+setting = "trajnetpp"
+config = "tiny"
+floor = "cv"
+
+[[variant]]
+name = "m"
+
+[[variant]]
+name = "cv"
+model = "cv"
+"""
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('[experiment]\nseeds = "3"\n', "experiment.seeds must be an integer"),
+    (BASE + '\n[[variant]]\nname = "x"\nmodle = "mtm"\n', "unknown key variant[2].modle"),
+    (BASE.replace('floor = "cv"', 'floor = "nope"'), "task.t.floor 'nope' is not a variant"),
+    (BASE.replace('name = "m"', 'name = "m"\ninit = "pre"'), "init 'pre' is not a [pretrain.NAME]"),
+    (BASE.replace('name = "m"', 'name = "../m"'), "invalid variant[0].name '../m'"),
+    (BASE + '\n[task.t.set]\n"model.dmodel" = 3\n', "unknown key model.dmodel"),
+    (BASE + '\n[task.t.set]\n"d_model" = 3\n', "task.t.set: 'd_model' is not TABLE.KEY"),
+    (BASE + '\n[task.t.set]\n"model.d_model" = "64"\n', "model.d_model must be an integer"),
+    (BASE.replace('config = "tiny"', 'config = "nosuch"'), "config 'nosuch'"),
+    (BASE.replace("[[variant]]\nname = \"cv\"", "[[variant]]\nname = \"cv\"\nmodel_of = \"zz\""), "model_of 'zz'"),
+    ("[[variant]\n", "not valid TOML"),
+])
+def test_bad_recipes_are_one_line_naming_the_file_and_key(quick_data: Path, tmp_path: Path, text: str,
+                                                          needle: str) -> None:
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    line = _one_line_error(_invoke("experiment", f, "--data", quick_data, "--out", tmp_path / "o", "--plan"))
+    assert str(f) in line and needle in line, line
+    assert not (tmp_path / "o").exists()
+
+
+def test_unknown_experiment_and_missing_data_are_one_line(quick_data: Path, tmp_path: Path) -> None:
+    line = _one_line_error(_invoke("experiment", "no-such", "--data", quick_data, "--out", tmp_path / "o"))
+    assert "no experiment 'no-such'; shipped: few-shot, h36m" in line
+    assert "--data OUT is required" in _one_line_error(_invoke("experiment", "h36m", "--out", tmp_path / "o"))
+    empty = tmp_path / "out"
+    make_quick_data(tmp_path, ["trajnetpp"])
+    line = _one_line_error(_invoke("experiment", "h36m", "--data", empty, "--out", tmp_path / "o", "--plan"))
+    assert "needs dataset(s) h36m" in line and "--local" in line  # what OUT must hold, from the recipe
+
+
+def test_subsets_are_seeded_nested_and_checked() -> None:
+    srcs = [Source("a", "train", "s", FakeWindowSet(n=30)), Source("b", "train", "s", FakeWindowSet(n=20, seed=1))]
+    small, large, other = subset_sources(srcs, 10, 3), subset_sources(srcs, 25, 3), subset_sources(srcs, 10, 4)
+
+    def kept(ss: list[Source]) -> set[tuple[str, int]]:
+        return {(s.dataset, int(k)) for s in ss for k in s.windows.keep}
+
+    assert sum(map(len, small)) == 10 and sum(map(len, large)) == 25
+    assert kept(small) < kept(large) and kept(small) != kept(other) and kept(subset_sources(srcs, 10, 3)) == kept(small)
+    s = small[0]
+    got, want = s.windows.batch([0, 1]), s.windows.base.batch(s.windows.keep[[0, 1]])
+    assert np.array_equal(got.ego, want.ego) and np.array_equal(got.data["traj"], want.data["traj"])
+    assert subset_sources(srcs, 0, 0) == srcs
+    with pytest.raises(ConfigError, match="train.subset = 51, but only 50 training windows"):
+        subset_sources(srcs, 51, 0)
+
+
+def test_lstm_baseline_learns_and_reads_its_neighbours() -> None:
+    cfg = load_config("tiny")
+    cfg.model.modalities, cfg.model.k_modes, cfg.model.predict_pose = ["traj"], 1, False
+    ws = FakeWindowSet(n=16, agents=3, obs=8, pred=12, fps=2.5, modalities=("traj",))
+    b = prepare(ws.batch(range(16)), cfg)
+    torch.manual_seed(0)
+    m = LSTMBaseline.from_config(cfg)
+    out = m(b)
+    assert out["traj"].shape == (16, 12, 1, 2) and out["scores"].shape == (16, 1)
+    b2 = prepare(ws.batch(range(16)), cfg)
+    b2.x["traj"][:, 1] += 3.0  # a neighbour elsewhere: another prediction
+    assert not torch.allclose(m(b2)["traj"], out["traj"])
+    b2.agent_mask[:, 1:] = False  # absent neighbours: their values do not count
+    b3 = prepare(ws.batch(range(16)), cfg)
+    b3.agent_mask[:, 1:] = False
+    assert torch.allclose(m(b2)["traj"], m(b3)["traj"])
+    opt = torch.optim.Adam(m.parameters(), lr=1e-2)
+    first = float(compute_loss(m(b), b, cfg.train)[0].detach())
+    for _ in range(80):
+        loss, _ = compute_loss(m(b), b, cfg.train)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss.detach()) < 0.5 * first
+
+
+def _recipe_tables() -> dict:
+    return {"experiment": {"description": "a hand-made experiment"},
+            "task": {"t": {"dataset": "trajnetpp", "setting": "trajnetpp", "config": "tiny", "sizes": [10, 20],
+                           "metrics": ["ade", "fde"], "floor": "cv", "plot": "n",
+                           "reference": [{"name": "paper", "source": "somewhere", "values": {"ade": 0.5}}],
+                           "claim": [{"text": "a beats cv", "variant": "a", "than": "cv", "metric": "ade"},
+                                     {"text": "a beats cv from 20", "variant": "a", "than": "cv", "metric": "ade",
+                                      "n_min": 20}]}},
+            "variant": [{"name": "a"}, {"name": "cv", "model": "cv"}]}
+
+
+def test_report_tables_spread_floor_references_and_claims(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+
+    def put(variant: str, n: int | None, seed: int | None, ade: float, fde: float, model: str = "mtm") -> None:
+        name = ".".join(["e", "t", variant] + ([f"n{n}"] if n else []) + ([f"s{seed}"] if seed is not None else []))
+        (runs / name).mkdir(parents=True)
+        (runs / name / "result.json").write_text(json.dumps({
+            "experiment": "e", "task": "t", "variant": variant, "model": model, "n": n, "seed": seed, "ade": ade,
+            "fde": fde, "steps": 10 if model == "mtm" else 0, "minutes": 0.5, "samples": 7, "dataset": "trajnetpp",
+            "setting": "trajnetpp", "test_split": "test", "recipe": {"tables": _recipe_tables()}}))
+
+    put("a", 10, 0, 1.0, 2.0)
+    put("a", 10, 1, 1.2, 2.2)
+    put("a", 20, 0, 0.7, 1.4)
+    put("a", 20, 1, 0.9, 1.6)
+    put("cv", None, None, 0.9, 1.8, model="cv")
+    report, png = write_report([runs], tmp_path / "rep")
+    md = report.read_text()
+    assert "| a | 10 | 0, 1 | 1.100 ± 0.141 | 2.100 ± 0.141 | 1.222 | 10 | 0.50 |" in md
+    assert "| a | 20 | 0, 1 | 0.800 ± 0.141 | 1.500 ± 0.141 | 0.889 | 10 | 0.50 |" in md
+    assert "| cv (floor) | - | - | 0.900 | 1.800 | 1.000 | - | - |" in md
+    assert "| *paper* |  |  | 0.500 | - |" in md and "*paper*: somewhere" in md
+    assert "- a beats cv (ade, a vs cv): **holds only in part**; not met at N = 10: 1.100 vs 0.900; N = 20: 0.800 " \
+           "vs 0.900." in md
+    assert "- a beats cv from 20 (ade, a vs cv): **holds**; N = 20: 0.800 vs 0.900." in md
+    assert png.name == "e.t.png" and png.read_bytes()[:8] == PNG
+    (runs / "e.t.a.n10.s0" / "result.json").write_text("{not json")
+    line = _one_line_error(_invoke("report", runs, "--out", tmp_path / "rep2"))
+    assert "e.t.a.n10.s0/result.json: cannot read a run result" in line
