@@ -18,7 +18,7 @@ from torch import nn
 from unihumotion.schema import get_schema
 
 from .baselines import constant_velocity
-from .config import Config
+from .config import Config, ConfigError
 from .data import Batch, BatchPlan, Source, load_batch
 from .metrics import (
     DEFAULT_MPJPE_MS,
@@ -73,7 +73,7 @@ def hri256_indices(index: Any, obs_frames: int, pred_frames: int) -> tuple[np.nd
             for q, s in ((subs["1"], rng.randint(16, t1)), (subs["2"], rng.randint(16, t2))):
                 key = (q, int(s) + 50 - obs_frames)
                 if key not in at:
-                    raise ValueError(f"{q}: no window starting at frame {key[1]} for HRI's test windows "
+                    raise ConfigError(f"{q}: no window starting at frame {key[1]} for HRI's test windows "
                                      f"(convert with the h36m frame setting and --stride 1)")
                 picked.append(at[key])
     return np.asarray(picked, dtype=np.int64), skipped
@@ -98,16 +98,21 @@ def perturb_pose(b: Batch, noise_std_mm: float = 0.0, keep_ratio: float = 1.0, s
 
 def batches(src: Source, cfg: Config, batch_size: int, max_batches: int = 0,
             modalities: Sequence[str] | None = None,
-            indices: np.ndarray | None = None) -> Iterator[tuple[np.ndarray, Batch]]:
-    """Batches over every window of ``src`` in order, or over the window positions ``indices``."""
+            indices: np.ndarray | None = None, progress: bool | None = False) -> Iterator[tuple[np.ndarray, Batch]]:
+    """Batches over every window of ``src`` in order, or over the window positions ``indices``; ``progress``: a
+    bar on stderr (None: when stderr is a terminal, True forces it; see :func:`unihumotion.cliutil.want_progress`)."""
+    n = len(src) if indices is None else len(indices)
     if indices is None:
         chunks: Iterator[np.ndarray] = (idx for _, idx in BatchPlan([len(src)], batch_size, shuffle=False))
     else:
         chunks = (indices[j:j + batch_size] for j in range(0, len(indices), batch_size))
-    for i, idx in enumerate(chunks):
-        if max_batches and i >= max_batches:
-            break
-        yield idx, load_batch(src, idx, cfg, train=False, modalities=modalities)
+    total = -(-n // batch_size)
+    with progress_bar(min(total, max_batches) if max_batches else total, src.name, progress, unit="batch") as bar:
+        for i, idx in enumerate(chunks):
+            if max_batches and i >= max_batches:
+                break
+            yield idx, load_batch(src, idx, cfg, train=False, modalities=modalities)
+            bar.update(1)
 
 
 @torch.no_grad()
@@ -115,12 +120,12 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
                     pose_noise_std: float = 0.0, pose_keep_ratio: float = 1.0,
                     mpjpe_ms: Sequence[int] | None = None, horizons: Sequence[float] | None = None,
                     nba_units: bool = False, max_batches: int = 0, device: torch.device | str = "cpu",
-                    paired_cv: bool = False, windows: str = "all") -> dict[str, Any]:
+                    paired_cv: bool = False, windows: str = "all", progress: bool | None = False) -> dict[str, Any]:
     """Metrics of ``model`` on every window of ``src`` (``windows="hri256"``: Human3.6M's HRI test windows); with
     ``paired_cv`` also its paired difference from constant velocity on the same windows, with a 95 % interval from
     a bootstrap over agents (``vs_cv``). ``mpjpe_ms`` None: the dataset protocol's horizons (else 160-1000 ms)."""
     if windows not in WINDOW_CHOICES:
-        raise ValueError(f"windows must be one of {', '.join(WINDOW_CHOICES)}, got {windows!r}")
+        raise ConfigError(f"windows must be one of {', '.join(WINDOW_CHOICES)}, got {windows!r}")
     protocol = POSE_PROTOCOLS.get(src.dataset)
     if mpjpe_ms is None or not len(mpjpe_ms):
         mpjpe_ms = protocol.mpjpe_ms if protocol else DEFAULT_MPJPE_MS
@@ -133,14 +138,14 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
     picked, skipped = None, {}
     if windows == "hri256":
         if src.dataset != "h36m" or index is None:
-            raise ValueError(f"--windows hri256 is Human3.6M's protocol; {src.name} is not h36m")
+            raise ConfigError(f"--windows hri256 is Human3.6M's protocol; {src.name} is not h36m")
         picked, skipped = hri256_indices(index, src.windows.setting.obs_frames, src.windows.setting.pred_frames)
         if not len(picked):
-            raise ValueError(f"{src.name}: no action has both sub-actions for HRI's 256 test windows")
+            raise ConfigError(f"{src.name}: no action has both sub-actions for HRI's 256 test windows")
     actions = None
     if src.dataset == "h36m" and index is not None:
         actions = np.asarray([h36m_action(q) for q in index.column("sequence").to_pylist()], dtype=object)
-    for i, (idx, b) in enumerate(batches(src, cfg, batch_size, max_batches, indices=picked)):
+    for i, (idx, b) in enumerate(batches(src, cfg, batch_size, max_batches, indices=picked, progress=progress)):
         b = perturb_pose(b, pose_noise_std, pose_keep_ratio, seed=i).to(device)
         if acc is None:
             acc = MetricAccumulator(b.fps, b.pred_frames, b.pose_pred_frames, horizons, mpjpe_ms,

@@ -674,14 +674,9 @@ class Runner:
             raise ConfigError(f"no {ev['split']!r} {'scenes' if ev['scenes'] else 'windows'} of {ev['dataset']} "
                               f"for setting {ev['setting']!r} in {self.ds.path} (convert the held-out files as "
                               f"{ev['split']!r}, or give --test-split)")
-        try:
-            res = evaluate_source(model, sources[0], cfg, batch_size=ev["batch_size"], inputs=ev["inputs"],
-                                  pose_noise_std=ev["pose_noise_std"], pose_keep_ratio=ev["pose_keep_ratio"],
-                                  max_batches=ev["max_batches"], windows=ev["windows"])
-        except ValueError as e:
-            if ev["windows"] != "hri256":
-                raise
-            raise ConfigError(f"{run.name}: {e}") from None  # HRI's windows do not fit this data
+        res = evaluate_source(model, sources[0], cfg, batch_size=ev["batch_size"], inputs=ev["inputs"],
+                              pose_noise_std=ev["pose_noise_std"], pose_keep_ratio=ev["pose_keep_ratio"],
+                              max_batches=ev["max_batches"], windows=ev["windows"])  # ConfigError: HRI's windows do not fit
         res["checkpoint"] = ck_rel
         return res
 
