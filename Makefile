@@ -33,8 +33,8 @@ $(VENV)/.browser: | $(BIN)/.installed
 # (PySide6, VTK) that jupedsim's metadata asks for and the simulator never imports. Never fails the set-up:
 # without it tests/test_navigate.py skips its simulator tests and says why.
 $(VENV)/.nav: | $(BIN)/.installed
-	@if $(BIN)/python -m pip install -q --no-deps 'jupedsim>=1.4,<2' && \
-	    $(BIN)/python -m pip install -q 'shapely>=2' 'deprecated>=1.2' && $(BIN)/python -c 'import jupedsim'; \
+	@if $(BIN)/python -m pip install -q 'shapely>=2' 'deprecated>=1.2.18,<1.3' && \
+	    $(BIN)/python -m pip install -q --no-deps 'jupedsim>=1.4,<2' && $(BIN)/python -c 'import jupedsim'; \
 	then echo "installed jupedsim (mtm navigate)"; \
 	else echo "note: could not install jupedsim: the navigation tests will skip"; fi
 	@touch $@

@@ -8,6 +8,20 @@ import traceback
 
 import click
 
+from unihumotion import __version__
+from unihumotion.cliutil import (
+    CONTEXT_SETTINGS,
+    JsonFileCompat,
+    check_choice,
+    dumps,
+    echo_json,
+    info,
+    json_option,
+    names_option,
+    output_option,
+    progress_option,
+    quiet_option,
+)
 from unihumotion.errors import UnihumotionError
 
 BUG_LINE = "error: this is a bug in mtm; please report it with the command above and this traceback"
@@ -47,48 +61,83 @@ class _Group(click.Group):
 
 _verify = click.option("--verify/--no-verify", default=True, show_default=True,
                        help="check the sha256 of the data shards against the manifest before using them")
+_datasets = names_option("--datasets", "--dataset", "datasets", what="dataset",
+                         help="datasets to use (default: all in OUT, or the checkpoint's).")
 
 
-@click.group(cls=_Group)
+def _check_split_setting(data: str, split: str | None, setting: str, datasets: list[str], scenes: bool = False) -> None:
+    """An unknown split or frame setting of OUT is one line listing the valid ones (before any shard is read)."""
+    import unihumotion
+
+    ds = unihumotion.open(data)
+    names = [d for d in datasets if d in ds.datasets] or list(ds.datasets)
+    if split is not None:
+        check_choice("split", split, {sp for d in names for sp in ds.splits(d)}, data)
+    if setting:
+        splits = [(d, sp) for d in names for sp in ds.splits(d) if split is None or sp == split]
+        valid = {st for d, sp in splits for st in (ds.scene_settings(d, sp) if scenes else ds.settings(d, sp))}
+        check_choice("frame setting" + (" with scenes" if scenes else ""), setting, valid, data)
+
+
+@click.group(cls=_Group, context_settings=CONTEXT_SETTINGS)
+@click.version_option(__version__, "--version", "-V", prog_name="mtm")
 def main() -> None:
     """Multi-Transmotion: pre-trained transformer for multimodal trajectory and pose prediction."""
 
 
 @main.command("train", epilog="Example: mtm train --data OUT --config tiny --max-steps 200 --out runs/tiny")
 @click.option("--data", "data", required=True, type=click.Path(exists=True, file_okay=False), help="converted OUT folder")
-@click.option("--config", "config", default=None, help="TOML file, or a shipped config name (tiny, pretrain, nba, ...)")
-@click.option("--init", "init", default=None, type=click.Path(exists=True, dir_okay=False), help="pre-trained checkpoint")
+@click.option("--config", "config", default=None, help="TOML file, or a shipped config name (tiny, pretrain, nba, ...; default: the defaults)")
+@click.option("--init", "init", default=None, type=click.Path(exists=True, dir_okay=False), help="pre-trained checkpoint  [default: none]")
 @click.option("--setting", default="", help="frame setting (default: every setting present)")
-@click.option("--datasets", default="", help="comma-separated datasets (default: all in OUT)")
-@click.option("--max-steps", default=0, type=click.IntRange(min=0), help="stop after N optimiser steps")
-@click.option("--max-minutes", default=0.0, type=click.FloatRange(min=0), help="stop after M minutes")
-@click.option("--out", "out", default="runs/mtm", type=click.Path(file_okay=False), help="run folder")
+@_datasets
+@click.option("--max-steps", default=0, type=click.IntRange(min=0), help="stop after N optimiser steps (0: the config's)")
+@click.option("--max-minutes", default=0.0, type=click.FloatRange(min=0), help="stop after M minutes (0: the config's)")
+@click.option("-o", "--output", "--out", "out", default="runs/mtm", type=click.Path(file_okay=False),
+              help="run folder")
 @click.option("--resume", is_flag=True, help="continue from OUT/last.pt")
-@click.option("--progress/--no-progress", default=None, help="progress bar (default: when stderr is a terminal)")
+@progress_option
+@json_option
+@quiet_option
 @_verify
-def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out, resume, progress, verify) -> None:
+def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out, resume, progress, as_json, quiet,
+              verify) -> None:
     """Pre-train or fine-tune (same command; --init loads pre-trained weights)."""
     from .config import load_config
     from .train import train
 
     cfg = load_config(config)
-    summary = train(data, cfg, out, init=init, resume=resume, setting=setting, datasets=_csv(datasets),
-                    max_steps=max_steps, max_minutes=max_minutes, progress=progress, verify=verify)
-    if summary.get("out"):
-        click.echo(json.dumps(summary))
+    if setting:
+        _check_split_setting(data, None, setting, datasets)
+    summary = train(data, cfg, out, init=init, resume=resume, setting=setting, datasets=datasets,
+                    max_steps=max_steps, max_minutes=max_minutes, progress=progress, verify=verify, log=info)
+    if not summary.get("out"):
+        return  # not rank 0 of a distributed run
+    if as_json:
+        echo_json(summary)
+        return
+    best = summary["best_val"]
+    stopped = " (stopped by the time limit)" if summary.get("stopped_by_time") else ""
+    score = f"best validation score {best:.4f}" if best is not None else "no validation score"
+    info(f"trained {summary['step']} steps ({summary['epoch']} epochs) in {summary['minutes']:.1f} min{stopped}; "
+         f"{score} -> {out}")
 
 
-@main.command("eval", epilog="Example: mtm eval --checkpoint runs/tiny/best.pt --data OUT --split test --json res.json\n\n"
-              "Baseline: mtm eval --model cv --data OUT --setting trajnetpp")
-@click.option("--checkpoint", default=None, type=click.Path(exists=True, dir_okay=False))
+@main.command("eval", cls=JsonFileCompat,
+              epilog="Example: mtm eval --checkpoint runs/tiny/best.pt --data OUT --split test -o res.json\n\n"
+              "Baseline: mtm eval --model cv --data OUT --setting trajnetpp --json")
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, dir_okay=False),
+              help="model to evaluate (for --model mtm)  [default: none]")
 @click.option("--model", "model_name", default="mtm", type=click.Choice(["mtm", "cv", "zero-velocity"]),
               help="mtm (needs --checkpoint), or a baseline: cv (constant velocity + zero-velocity pose)")
-@click.option("--config", default=None, help="data options for a baseline (neighbours, pose mode)")
-@click.option("--data", required=True, type=click.Path(exists=True, file_okay=False))
-@click.option("--split", default="test")
-@click.option("--setting", default="")
-@click.option("--datasets", default="")
-@click.option("--inputs", default="", help="modalities seen at inference, e.g. traj or traj,pose3d")
+@click.option("--config", default=None, help="data options for a baseline (neighbours, pose mode; default: the "
+              "shipped defaults)")
+@click.option("--data", required=True, type=click.Path(exists=True, file_okay=False), help="converted OUT folder")
+@click.option("--split", default="test", help="the split scored")
+@click.option("--setting", default="", help="frame setting (default: the checkpoint's, else every one present)")
+@_datasets
+@names_option("--inputs", what="modality", help="modalities seen at inference, e.g. traj or traj,pose3d "
+              "(default: all the model takes).")
 @click.option("--pose-noise-std", default=0.0, type=click.FloatRange(min=0), help="Gaussian noise on observed 3D joints, mm")
 @click.option("--pose-keep-ratio", default=1.0, type=click.FloatRange(0, 1, min_open=True),
               help="fraction of joints kept at inference")
@@ -102,12 +151,18 @@ def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out
               "primary pedestrian, per-type results under by_tag) instead of every window")
 @click.option("--paired-cv", is_flag=True, help="also report the paired difference from constant velocity on the same "
               "windows, with a 95% interval from a bootstrap over agents (vs_cv)")
-@click.option("--batch-size", default=64, type=click.IntRange(min=1))
-@click.option("--max-batches", default=0, type=click.IntRange(min=0))
-@click.option("--json", "json_out", default=None, type=click.Path(dir_okay=False), help="write the result here")
+@click.option("--batch-size", default=64, type=click.IntRange(min=1), help="windows per batch")
+@click.option("--max-batches", default=0, type=click.IntRange(min=0), help="stop after N batches (0: every window)")
+@json_option
+@output_option("write the result as JSON to this file (--json FILE, its old spelling, still works for one release)  "
+               "[default: none]",
+               dir_okay=False)
+@quiet_option
+@progress_option
 @_verify
 def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inputs, pose_noise_std, pose_keep_ratio,
-             mpjpe_ms, windows, nba, scenes, paired_cv, batch_size, max_batches, json_out, verify) -> None:
+             mpjpe_ms, windows, nba, scenes, paired_cv, batch_size, max_batches, as_json, output, quiet, progress,
+             verify) -> None:
     """Evaluate a checkpoint or a baseline on one split."""
     from .baselines import ConstantVelocity
     from .checkpoint import load_checkpoint, model_from_checkpoint
@@ -117,9 +172,9 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
     from .outputs import check_writable, write_text_atomic
 
     horizons = _ints(mpjpe_ms, "--mpjpe-ms")
-    if json_out:
-        check_writable(json_out)
-    unknown = [m for m in _csv(inputs) if m not in MODALITIES]
+    if output:
+        check_writable(output)
+    unknown = [m for m in inputs if m not in MODALITIES]
     if unknown:
         raise click.BadParameter(f"unknown modality {unknown[0]!r}; known: {', '.join(MODALITIES)}",
                                  param_hint="--inputs")
@@ -129,54 +184,59 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
         ck = load_checkpoint(checkpoint)
         model, cfg = model_from_checkpoint(ck, checkpoint)
         setting = setting or ck.get("setting", "")
-        names = _csv(datasets) or ck.get("datasets", [])
+        names = datasets or ck.get("datasets", [])
     else:
         cfg = load_config(config)
         model = ConstantVelocity()
-        names = _csv(datasets)
+        names = datasets
     sources = open_sources(data, split, names, setting, scenes=scenes, verify=verify)
     if not sources:
+        _check_split_setting(data, split, setting, names, scenes)  # an unknown name: list the valid ones
         _fail(f"no {split!r} {'scenes' if scenes else 'windows'} in {data}"
               + (f" for setting {setting!r}" if setting else ""))
     results = []
     for src in sources:
-        r = evaluate_source(model, src, cfg, batch_size=batch_size, inputs=_csv(inputs) or None,
+        r = evaluate_source(model, src, cfg, batch_size=batch_size, inputs=inputs or None, progress=progress,
                             pose_noise_std=pose_noise_std, pose_keep_ratio=pose_keep_ratio,
                             mpjpe_ms=horizons, nba_units=nba, max_batches=max_batches,
                             paired_cv=paired_cv, windows=windows)
         r["model"] = model_name if model_name != "mtm" else str(checkpoint)
         results.append(r)
+        if as_json:
+            continue  # stdout is the JSON object only
         line = f"{src.name}: samples {r['samples']}  k {r.get('k')}"
         for key in ("ade", "fde", "min_ade", "min_fde"):
             if r.get(key) is not None:
                 line += f"  {key} {r[key]:.4f}"
         if r.get("mpjpe_ms"):
             line += "  mpjpe_ms " + " ".join(f"{k}:{v:.1f}" for k, v in r["mpjpe_ms"].items() if v is not None)
-        click.echo(line)
+        info(line)
         for name, a in list(r.get("by_action", {}).items()) + [("mean over actions", r.get("action_mean", {}))]:
             if a.get("mpjpe_ms"):
-                click.echo(f"  {name}: " + " ".join(f"{k}:{v:.1f}" for k, v in a["mpjpe_ms"].items() if v is not None))
+                info(f"  {name}: " + " ".join(f"{k}:{v:.1f}" for k, v in a["mpjpe_ms"].items() if v is not None))
         for key, v in {k: v for k, v in r.get("vs_cv", {}).items() if k in ("ade", "fde")}.items():
-            click.echo(f"  {key} minus constant velocity: {v['diff']:+.4f} (95% interval over "
+            info(f"  {key} minus constant velocity: {v['diff']:+.4f} (95% interval over "
                        f"{r['vs_cv']['clusters']} agents {v['diff_95ci'][0]:+.4f} to {v['diff_95ci'][1]:+.4f}; "
                        f"closer on {100 * v['share_better']:.0f}% of windows)")
         for tag, t in r.get("by_tag", {}).items():
-            click.echo(f"  tag {tag}: samples {t['samples']}  ade {t['ade']:.4f}  fde {t['fde']:.4f}  "
+            info(f"  tag {tag}: samples {t['samples']}  ade {t['ade']:.4f}  fde {t['fde']:.4f}  "
                        f"min_ade {t['min_ade']:.4f}  min_fde {t['min_fde']:.4f}")
-    if json_out:
-        obj = results[0] if len(results) == 1 else {"results": results}
-        write_text_atomic(json_out, json.dumps(obj, indent=2) + "\n")
+    obj = results[0] if len(results) == 1 else {"results": results}
+    if output:
+        write_text_atomic(output, dumps(obj) + "\n")
+    if as_json:
+        echo_json(obj)
 
 
-@main.command("predict", epilog="Example: mtm predict --checkpoint runs/tiny/best.pt --data OUT --out pred.parquet")
-@click.option("--checkpoint", required=True, type=click.Path(exists=True, dir_okay=False))
-@click.option("--data", required=True, type=click.Path(exists=True, file_okay=False))
-@click.option("--split", default="test")
-@click.option("--setting", default="")
-@click.option("--datasets", default="")
-@click.option("--batch-size", default=64, type=click.IntRange(min=1))
+@main.command("predict", epilog="Example: mtm predict --checkpoint runs/tiny/best.pt --data OUT -o pred.parquet")
+@click.option("--checkpoint", required=True, type=click.Path(exists=True, dir_okay=False), help="model to run")
+@click.option("--data", required=True, type=click.Path(exists=True, file_okay=False), help="converted OUT folder")
+@click.option("--split", default="test", help="the split whose windows are predicted")
+@click.option("--setting", default="", help="frame setting (default: the checkpoint's)")
+@_datasets
+@click.option("--batch-size", default=64, type=click.IntRange(min=1), help="windows per batch")
 @click.option("--scenes", is_flag=True, help="predict the source's own benchmark scenes (adds a scene_id column)")
-@click.option("--out", "out", required=True, type=click.Path(),
+@click.option("-o", "--output", "--out", "out", required=True, type=click.Path(),
               help="Parquet file; with --format trajnetpp a folder of OUT/<sequence>.ndjson files")
 @click.option("--format", "fmt", type=click.Choice(["parquet", "trajnetpp"]), default="parquet", show_default=True,
               help="trajnetpp: the Trajnet++ submission layout (per scene a scene record and the primary "
@@ -184,15 +244,23 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
               "every window is a scene, numbered by its position)")
 @click.option("--frame-step", type=click.IntRange(min=1), default=1, show_default=True,
               help="trajnetpp: written frame = OUT's frame x this (as `unihumotion export trajnetpp --frame-step`)")
+@json_option
+@quiet_option
+@progress_option
 @_verify
-def predict_cmd(checkpoint, data, split, setting, datasets, batch_size, scenes, out, fmt, frame_step, verify) -> None:
+def predict_cmd(checkpoint, data, split, setting, datasets, batch_size, scenes, out, fmt, frame_step, as_json, quiet,
+                progress, verify) -> None:
     """Write predictions (world coordinates) per window, with the window ids, to a Parquet file (or Trajnet++
     ndjson files)."""
     from .predict import predict
 
-    n = predict(checkpoint, data, out, split=split, setting=setting, datasets=_csv(datasets), batch_size=batch_size,
-                scenes=scenes, verify=verify, fmt=fmt, frame_step=frame_step)
-    click.echo(f"wrote {n} predictions to {out}")
+    _check_split_setting(data, split, setting, datasets, scenes)
+    n = predict(checkpoint, data, out, split=split, setting=setting, datasets=datasets, batch_size=batch_size,
+                scenes=scenes, verify=verify, fmt=fmt, frame_step=frame_step, progress=progress)
+    if as_json:
+        echo_json({"predictions": n, "out": str(out), "format": fmt})
+        return
+    info(f"wrote {n} predictions to {out}")
 
 
 @main.command("plot", epilog="Example: mtm plot --checkpoint runs/tiny/best.pt --data OUT --window 0 --baseline cv "
@@ -211,20 +279,29 @@ def predict_cmd(checkpoint, data, split, setting, datasets, batch_size, scenes, 
 @click.option("--scene", is_flag=True,
               help="draw every agent with a window at the same start frame as ego, with its predictions")
 @click.option("--dpi", default=100, show_default=True, type=click.IntRange(10, 1200), help="pixels per inch")
-@click.option("--out", "out", default=None, type=click.Path(dir_okay=False),
-              help="figure file; its suffix picks the format (png, pdf, svg, ...)")
+@click.option("-o", "--output", "--out", "out", default=None, type=click.Path(dir_okay=False),
+              help="figure file; its suffix picks the format (png, pdf, svg, ...)  [default: none]")
 @click.option("--gif", "gif", default=None, type=click.Path(dir_okay=False),
-              help="animate the window (one --window; with --scene its scene) into this .gif, at the window's rate")
+              help="animate the window (one --window; with --scene its scene) into this .gif, at the window's rate  "
+              "[default: none]")
+@json_option
+@quiet_option
 @_verify
-def plot_cmd(checkpoint, data, split, setting, dataset, windows, baselines, scene, dpi, out, gif, verify) -> None:
+def plot_cmd(checkpoint, data, split, setting, dataset, windows, baselines, scene, dpi, out, gif, as_json, quiet,
+             verify) -> None:
     """Figures in world coordinates: every mode with its score, baselines, the ego's skeleton beside its track
     where pose exists, times in seconds; --scene for all agents, --gif for an animation."""
     from .plot import plot_windows
 
-    for path in plot_windows(data, out, checkpoint=checkpoint, split=split, setting=setting, dataset=dataset,
-                             windows=_ints(windows, "--window"), verify=verify, baselines=baselines, dpi=dpi,
-                             scene=scene, gif=gif):
-        click.echo(f"wrote {path}")
+    _check_split_setting(data, split, setting, [dataset] if dataset else [])
+    written = plot_windows(data, out, checkpoint=checkpoint, split=split, setting=setting, dataset=dataset,
+                           windows=_ints(windows, "--window"), verify=verify, baselines=baselines, dpi=dpi,
+                           scene=scene, gif=gif)
+    if as_json:
+        echo_json({"written": [str(p) for p in written]})
+        return
+    for path in written:
+        info(f"wrote {path}")
 
 
 @main.command("experiment", epilog="Example: mtm experiment few-shot --data OUT --out results/experiments\n\n"
@@ -233,7 +310,7 @@ def plot_cmd(checkpoint, data, split, setting, dataset, windows, baselines, scen
 @click.argument("name")
 @click.option("--data", default=None, type=click.Path(exists=True, file_okay=False),
               help="converted OUT folder (with --quick: default synthetic data made under DIR/quick-data)")
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False),
+@click.option("-o", "--output", "--out", "out", required=True, type=click.Path(file_okay=False),
               help="DIR: DIR/<run>/result.json per run, checkpoints under DIR/train (give every experiment the same "
               "DIR to share their pre-training)")
 @click.option("--minutes", default=None, type=click.FloatRange(min=0),
@@ -243,27 +320,34 @@ def plot_cmd(checkpoint, data, split, setting, dataset, windows, baselines, scen
 @click.option("--quick", is_flag=True, help="every training two steps of a tiny model (synthetic data unless --data)")
 @click.option("--test-split", default="test", show_default=True, help="the split the runs are scored on")
 @click.option("--plan", "dry_run", is_flag=True, help="print the trainings and runs with their budgets; run nothing")
+@quiet_option
 @_verify
-def experiment_cmd(name, data, out, minutes, seeds, quick, test_split, dry_run, verify) -> None:
+def experiment_cmd(name, data, out, minutes, seeds, quick, test_split, dry_run, quiet, verify) -> None:
     """Run a recipe (a shipped NAME or a TOML path) run by run; finished runs are kept when started again."""
     from .experiment import run_experiment
 
     results = run_experiment(name, data, out, minutes=minutes, seeds=seeds, quick=quick, test_split=test_split,
-                             verify=verify, dry_run=dry_run, log=click.echo)
+                             verify=verify, dry_run=dry_run, log=click.echo if dry_run else info)
     if not dry_run:
-        click.echo(f"{len(results)} runs in {out}; tables and plots: mtm report {out}")
+        info(f"{len(results)} runs in {out}; tables and plots: mtm report {out}")
 
 
 @main.command("report", epilog="Example: mtm report results/experiments --out docs/experiments")
 @click.argument("dirs", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False))
-@click.option("--out", "out", default="report", show_default=True, type=click.Path(file_okay=False),
+@click.option("-o", "--output", "--out", "out", default="report", show_default=True, type=click.Path(file_okay=False),
               help="REPORT_DIR: report.md and one PNG per experiment and task")
-def report_cmd(dirs, out) -> None:
+@json_option
+@quiet_option
+def report_cmd(dirs, out, as_json, quiet) -> None:
     """Markdown tables (mean and spread over seeds, the floor, published numbers, claims) and PNG plots."""
     from .report import write_report
 
-    for path in write_report(dirs, out):
-        click.echo(f"wrote {path}")
+    written = write_report(dirs, out)
+    if as_json:
+        echo_json({"written": [str(p) for p in written]})
+        return
+    for path in written:
+        info(f"wrote {path}")
 
 
 @main.group("navigate")

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from unihumotion.cliutil import progress_bar
 from unihumotion.schema import get_schema
 
 from .baselines import constant_velocity

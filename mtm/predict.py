@@ -54,7 +54,7 @@ def world_pose(b: Batch, o: dict[str, torch.Tensor], pose_mode: str) -> np.ndarr
 @torch.no_grad()
 def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split: str = "test", setting: str = "",
             datasets: Sequence[str] = (), batch_size: int = 64, scenes: bool = False, verify: bool = True,
-            fmt: str = "parquet", frame_step: int = 1) -> int:
+            fmt: str = "parquet", frame_step: int = 1, progress: bool | None = False) -> int:
     """Write the predictions to ``out`` (atomically) and return their number; ``verify`` checks the shards'
     sha256 first. ``fmt="trajnetpp"``: ``out`` is a folder of Trajnet++ prediction files instead (see
     :func:`write_trajnetpp_predictions`)."""
@@ -76,7 +76,7 @@ def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split:
     cols: dict[str, list] = {k: [] for k in names if scenes or k != "scene_id"}
     for src in sources:
         scene_ids = src.windows.index["scene_id"].to_numpy() if scenes else None
-        for idx, b in batches(src, cfg, batch_size):
+        for idx, b in batches(src, cfg, batch_size, progress=progress):
             if scene_ids is not None:
                 cols["scene_id"].extend(scene_ids[idx].tolist())
             o = model(b)

@@ -7,11 +7,9 @@ uninterrupted one exactly (checkpoint = weights, optimiser, step, epoch, positio
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import random
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -21,6 +19,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from unihumotion.cliutil import dumps, progress_bar
 from unihumotion.schema import get_schema
 
 from .checkpoint import check_state, load_checkpoint, load_init, rng_state, save_atomic, set_rng_state
@@ -32,28 +31,6 @@ from .model import MultiTransmotion
 from .outputs import check_writable_folder, writing
 
 RESUME_KEYS = ("optimizer", "step", "epoch", "pos", "best_val", "total_steps", "rng", "datasets", "setting")
-
-
-class Progress:
-    """A one-line progress bar on stderr (only when stderr is a terminal, or forced)."""
-
-    def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled, self.t0, self.last = total, enabled, time.time(), 0.0
-
-    def update(self, step: int, info: str) -> None:
-        now = time.time()
-        if not self.enabled or (now - self.last < 0.5 and step < self.total):
-            return
-        self.last = now
-        frac = step / max(self.total, 1)
-        bar = "#" * int(30 * frac)
-        rate = step / max(now - self.t0, 1e-9)
-        sys.stderr.write(f"\r[{bar:<30}] {step}/{self.total} {rate:.1f} it/s {info}")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
 
 
 def _dist_setup() -> tuple[int, int, torch.device]:
@@ -182,7 +159,7 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
     def logline(rec: dict[str, Any]) -> None:
         if rank == 0:
             with writing(out / "metrics.jsonl"), open(out / "metrics.jsonl", "a") as f:
-                f.write(json.dumps(rec) + "\n")
+                f.write(dumps(rec, indent=None) + "\n")  # strict JSON: a non-finite value is null
 
     if rank == 0:
         with writing(out):
@@ -192,7 +169,7 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
                 (out / "metrics.jsonl").write_text("")
             log(f"training {model.num_params():,} parameters on {', '.join(s.name + f' ({len(s)})' for s in sources)}; "
                 f"{steps_per_epoch} steps/epoch, {total} steps, world {world}, device {device}")
-    bar = Progress(total, sys.stderr.isatty() if progress is None else progress)
+    bar = progress_bar(total, "training", progress if rank == 0 else False, unit="step", initial=step)
     t0 = time.time()
     stopped = False
     while step < total and not stopped:
@@ -218,7 +195,7 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
             if step % t.log_every == 0 or step == total:
                 logline({"step": step, "epoch": epoch, "lr": lr, "source": sources[si].name, **parts,
                          "grad_norm": float(gnorm), "time": round(time.time() - t0, 3)})
-            bar.update(step, f"loss {parts['loss']:.4f}")
+            bar.update(1, f"loss {parts['loss']:.4f}")
             time_up = bool(max_minutes) and (time.time() - t0) > 60 * max_minutes
             if ddp and max_minutes:
                 flag = torch.tensor([1.0 if time_up else 0.0], device=device)
@@ -253,7 +230,8 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
                 dist.barrier()
         checkpoint(last_path)
     bar.close()
-    summary = {"step": step, "epoch": epoch, "best_val": best, "minutes": (time.time() - t0) / 60,
+    summary = {"step": step, "epoch": epoch, "best_val": best if math.isfinite(best) else None,
+               "minutes": (time.time() - t0) / 60,
                "stopped_by_time": stopped, "out": str(out)}
     if rank == 0:
         logline({"summary": summary})

@@ -10,6 +10,6 @@ done
 "$BIN/unihumotion" validate "$DEMO/out"
 # a tiny Multi-Transmotion on all of it for about a minute, then the test split against constant velocity
 "$BIN/mtm" train --data "$DEMO/out" --config tiny --max-minutes 1 --out "$DEMO/run" --no-progress
-"$BIN/mtm" eval --checkpoint "$DEMO/run/best.pt" --data "$DEMO/out" --split test --json "$DEMO/eval.json"
+"$BIN/mtm" eval --checkpoint "$DEMO/run/best.pt" --data "$DEMO/out" --split test -o "$DEMO/eval.json"
 "$BIN/mtm" eval --model cv --data "$DEMO/out" --split test
 echo "demo done: data in $DEMO/out, model in $DEMO/run, metrics in $DEMO/eval.json"

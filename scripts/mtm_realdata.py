@@ -61,7 +61,7 @@ def main() -> None:
         for model in ("mtm", "cv"):
             name = setting + (" scenes" if scenes else "")
             j = work / f"{ds}_{name.replace(' ', '_')}_{model}.json"
-            args = ["eval", "--data", str(out), "--split", "test", "--datasets", ds, "--setting", setting, "--json", str(j)]
+            args = ["eval", "--data", str(out), "--split", "test", "--datasets", ds, "--setting", setting, "-o", str(j)]
             args += (["--checkpoint", str(run / "best.pt"), "--paired-cv"] if model == "mtm"
                      else ["--model", "cv", "--config", a.config])
             subprocess.run(mtm + args + (["--scenes"] if scenes else []), check=True)

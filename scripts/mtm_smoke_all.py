@@ -41,7 +41,7 @@ def main() -> None:
         res = {}
         for model in ("mtm", "cv"):
             j = work / name / f"{model}.json"
-            args = ["eval", "--data", str(out), "--split", "test", "--json", str(j)]
+            args = ["eval", "--data", str(out), "--split", "test", "-o", str(j)]
             args += ["--checkpoint", str(run / "best.pt")] if model == "mtm" else ["--model", "cv"]
             p = subprocess.run(mtm + args, capture_output=True, text=True)
             if p.returncode:

@@ -102,7 +102,7 @@ def test_hri_256_windows_per_action(world: Path, tmp_path: Path) -> None:
     assert [s1[0], s2[0]] == first and len(s1) == len(s2) == 128
     res = tmp_path / "zv.json"
     r = CliRunner().invoke(main, ["eval", "--model", "zero-velocity", "--data", str(world), "--split", "test",
-                                  "--windows", "hri256", "--json", str(res)])
+                                  "--windows", "hri256", "-o", str(res)])
     assert r.exit_code == 0, r.output
     obj = json.loads(res.read_text())
     assert obj["samples"] == 7 * 256 and obj["hri_windows"] is True

@@ -70,7 +70,7 @@ def synth_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_eval_cli_json_for_baseline(synth_out: Path, tmp_path: Path) -> None:
     res = tmp_path / "cv.json"
-    r = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(synth_out), "--split", "test", "--json", str(res)])
+    r = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(synth_out), "--split", "test", "-o", str(res)])
     assert r.exit_code == 0, r.output
     obj = json.loads(res.read_text())
     for key in ("ade", "fde", "min_ade", "min_fde", "k", "samples", "dataset", "split", "setting", "per_horizon"):
@@ -80,7 +80,7 @@ def test_eval_cli_json_for_baseline(synth_out: Path, tmp_path: Path) -> None:
     assert math.isfinite(obj["ade"]) and obj["fde"] >= 0
     # constant velocity against itself: every paired difference is zero, and so is its interval
     r = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(synth_out), "--split", "test", "--paired-cv",
-                                  "--json", str(res)])
+                                  "-o", str(res)])
     assert r.exit_code == 0, r.output
     vs = json.loads(res.read_text())["vs_cv"]
     assert vs["ade"]["diff"] == 0 and vs["ade"]["diff_95ci"] == [0, 0] and vs["fde"]["share_better"] == 0

@@ -288,7 +288,7 @@ def test_config_types_checked_in_the_python_api_too(tmp_path: Path) -> None:
 # ------------------------------------------------------------------------------------------ the error handler
 def test_errors_keep_their_quotes_and_bugs_show_a_traceback(synth: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     line = _one_line_error(_invoke("eval", "--model", "cv", "--data", synth, "--setting", "eth_ucy"))
-    assert line.endswith("for setting 'eth_ucy'"), line
+    assert line.endswith("unknown frame setting 'eth_ucy'; valid: trajnetpp"), line
     import mtm.config
 
     def broken(*_a: object, **_k: object) -> None:
@@ -307,14 +307,14 @@ def test_bad_cli_values_are_usage_errors_naming_the_option(synth: Path) -> None:
         assert r.exit_code == 2 and "Traceback" not in r.output, (args, r.output)
         assert re.search(f"Invalid value for '?{args[0]}'?:", r.output), (args, r.output)
     line = _one_line_error(_invoke("eval", "--model", "cv", "--data", synth, "--datasets", "../x"))
-    assert "'../x'" not in line and "../x not in" in line
+    assert line.startswith("error: invalid dataset '../x'")  # one line naming it, before any data is read
 
 
 def test_unwritable_outputs_are_one_line_naming_the_path(synth: Path, tmp_path: Path) -> None:
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder\n")
     target = blocker / "res.json"
-    line = _one_line_error(_invoke("eval", "--model", "cv", "--data", synth, "--json", target))
+    line = _one_line_error(_invoke("eval", "--model", "cv", "--data", synth, "-o", target))
     assert str(target) in line and "cannot write" in line
     line = _one_line_error(_invoke("train", "--data", synth, "--config", "tiny", "--max-steps", "1",
                                    "--out", blocker / "run", "--no-progress"))
@@ -325,9 +325,9 @@ def test_unwritable_outputs_are_one_line_naming_the_path(synth: Path, tmp_path: 
 def test_json_result_is_written_atomically(synth: Path, tmp_path: Path) -> None:
     res = tmp_path / "res.json"
     res.write_text("old\n")
-    r = _invoke("eval", "--model", "cv", "--data", synth, "--json", res, "--datasets", "nope")
+    r = _invoke("eval", "--model", "cv", "--data", synth, "-o", res, "--datasets", "nope")
     assert r.exit_code == 2 and res.read_text() == "old\n"  # a failed run leaves the old result
-    r = _invoke("eval", "--model", "cv", "--data", synth, "--json", res)
+    r = _invoke("eval", "--model", "cv", "--data", synth, "-o", res)
     assert r.exit_code == 0 and res.read_text().startswith("{") and sorted(p.name for p in tmp_path.iterdir()) == ["res.json"]
 
 

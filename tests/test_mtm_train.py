@@ -85,7 +85,7 @@ def test_cli_train_then_eval(out: Path, tmp_path: Path) -> None:
                                   "--no-progress"])
     assert r.exit_code == 0, r.output
     res = tmp_path / "e.json"
-    r = CliRunner().invoke(main, ["eval", "--checkpoint", str(run / "best.pt"), "--data", str(out), "--json", str(res)])
+    r = CliRunner().invoke(main, ["eval", "--checkpoint", str(run / "best.pt"), "--data", str(out), "-o", str(res)])
     assert r.exit_code == 0, r.output
     obj = json.loads(res.read_text())
     assert obj["k"] == 6 and obj["samples"] > 0 and obj["min_ade"] <= obj["ade"] + 1e-9
@@ -98,7 +98,7 @@ def test_cli_train_then_eval(out: Path, tmp_path: Path) -> None:
     assert t.num_rows == obj["samples"] and {"sequence", "ego", "start_frame", "traj", "scores"} <= set(t.column_names)
     # the Trajnet++ scene records only: eval per type, predictions with their scene ids
     r = CliRunner().invoke(main, ["eval", "--checkpoint", str(run / "best.pt"), "--data", str(out), "--scenes",
-                                  "--json", str(res)])
+                                  "-o", str(res)])
     assert r.exit_code == 0, r.output
     sc = json.loads(res.read_text())
     assert sc["windows"] == "scenes" and 0 < sc["samples"] < obj["samples"]

@@ -139,7 +139,7 @@ def test_real_trajnetpp_scene_records_all_kept(tmp_path):
     res = tmp_path / "cv.json"
     proc = subprocess.run(
         [sys.executable, "-m", "mtm.cli", "eval", "--model", "cv", "--data", str(out), "--split", "train",
-         "--scenes", "--json", str(res)], capture_output=True, text=True)
+         "--scenes", "-o", str(res)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     r = json.loads(res.read_text())
     assert r["windows"] == "scenes" and r["samples"] == 1017

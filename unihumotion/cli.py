@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
 import errno
-import json
 import os
 import sys
 from pathlib import Path
@@ -12,6 +12,17 @@ from typing import Any
 import click
 
 from . import __version__
+from .cliutil import (
+    CONTEXT_SETTINGS,
+    echo_json,
+    info,
+    json_option,
+    names_option,
+    progress_bar,
+    progress_option,
+    quiet_option,
+    unknown_choice,
+)
 from .errors import UnihumotionError
 
 _KINDS = {"path": click.Path(path_type=Path), "str": str, "float": float, "int": int}
@@ -20,8 +31,10 @@ _KINDS = {"path": click.Path(path_type=Path), "str": str, "float": float, "int":
 def _common_convert_options(f):
     opts = [
         click.option("--fps", type=float, default=None, help="Track fps (default: the dataset's, from the schema)."),
-        click.option("--setting", "settings", multiple=True, help="Frame setting(s) to build windows for (repeatable)."),
-        click.option("--format", "fmt", type=click.Choice(["parquet", "hdf5"]), default="parquet", show_default=True),
+        names_option("--setting", "settings", what="frame setting",
+                     help="Frame setting(s) to build windows for (default: the dataset's, from the schema)."),
+        click.option("--format", "fmt", type=click.Choice(["parquet", "hdf5"]), default="parquet", show_default=True,
+                     help="File format of the track shards."),
         click.option("--split", multiple=True, help="Split for every sequence (test) or per sequence (NAME=test)."),
         click.option("--workers", type=int, default=1, show_default=True, help="Processes reading sequences."),
         click.option("--overwrite", is_flag=True, help="Replace this dataset if OUT already holds it."),
@@ -31,7 +44,9 @@ def _common_convert_options(f):
         click.option("--num-shards", type=int, default=1, show_default=True,
                      help="Split the sequence list into K slices (one per machine)."),
         click.option("--shard-index", type=int, default=0, show_default=True, help="Which slice to convert (0..K-1)."),
-        click.option("--quiet", is_flag=True, help="No progress bar."),
+        quiet_option,
+        json_option,
+        progress_option,
         click.option("--follow-symlinks", is_flag=True,
                      help="Read symlinks under RAW that lead outside it (refused by default)."),
         click.option("--lock-timeout", type=float, default=None,
@@ -58,7 +73,7 @@ class ConvertGroup(click.Group):
         except UnihumotionError as err:
             if name in self.list_commands(ctx):
                 raise click.ClickException(str(err)) from None
-            return None
+            raise unknown_choice("converter", name, self.list_commands(ctx)) from None
 
         @click.command(name=name, help=f"Convert {cls.title} (source fps {cls.source_fps}).\n\n"
                        f"Example: unihumotion convert {name} ./raw/{name} ./out",
@@ -67,32 +82,42 @@ class ConvertGroup(click.Group):
         @click.argument("out", type=click.Path(path_type=Path))
         @_common_convert_options
         @click.pass_context
-        def run(ctx: click.Context, raw: Path, out: Path, quiet: bool, **kw: Any) -> None:
+        def run(ctx: click.Context, raw: Path, out: Path, quiet: bool, as_json: bool, progress: bool | None,
+                **kw: Any) -> None:
             from .convert import convert_dataset
 
             options = {o.name: kw.pop(o.name) for o in cls.options}
             entry = convert_dataset(name, raw, out, fps=kw["fps"], settings=kw["settings"] or None, fmt=kw["fmt"],
                                     split=kw["split"] or None, workers=kw["workers"], overwrite=kw["overwrite"],
                                     stride=kw["stride"], max_gap=kw["max_gap"], num_shards=kw["num_shards"],
-                                    shard_index=kw["shard_index"], options=options, progress=not quiet,
+                                    shard_index=kw["shard_index"], options=options, progress=progress,
                                     follow_symlinks=kw["follow_symlinks"], lock_timeout=kw["lock_timeout"])
             rows = sum(entry.frames.values())
-            click.echo(f"{name}: {sum(entry.sequences.values())} sequences, {rows:,} track rows at "
-                       f"{entry.target_fps:g} fps, splits {', '.join(entry.splits)} -> {out}")
+            if as_json:
+                echo_json({"dataset": name, "out": str(out), "sequences": entry.sequences, "agents": entry.agents,
+                           "track_rows": entry.frames, "target_fps": entry.target_fps, "splits": entry.splits,
+                           "settings": entry.settings, "format": entry.format})
+                return
+            info(f"{name}: {sum(entry.sequences.values())} sequences, {rows:,} track rows at "
+                 f"{entry.target_fps:g} fps, splits {', '.join(entry.splits)} -> {out}")
 
         for o in cls.options:
             flag = "--" + o.name.replace("_", "-")
+            if o.kind != "flag" and o.default is None and o.help and "default" not in o.help.lower():
+                o = dataclasses.replace(o, help=o.help + "  [default: none]")
             if o.kind == "flag":
-                run = click.option(flag, o.name, is_flag=True, help=o.help)(run)
+                run = click.option(flag, o.name, is_flag=True, help=o.help or f"{cls.title} option.")(run)
             elif o.kind == "choice":
-                run = click.option(flag, o.name, type=click.Choice(o.choices), default=o.default, help=o.help)(run)
+                run = click.option(flag, o.name, type=click.Choice(o.choices), default=o.default,
+                                   help=o.help or f"{cls.title} option.")(run)
             else:
-                run = click.option(flag, o.name, type=_KINDS[o.kind], default=o.default, help=o.help)(run)
+                run = click.option(flag, o.name, type=_KINDS[o.kind], default=o.default,
+                                   help=o.help or f"{cls.title} option.")(run)
         return run
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
-@click.version_option(__version__, prog_name="unihumotion")
+@click.group(context_settings=CONTEXT_SETTINGS)
+@click.version_option(__version__, "--version", "-V", prog_name="unihumotion")
 def cli() -> None:
     """Convert, inspect and validate human motion datasets in one versioned format.
 
@@ -110,7 +135,7 @@ cli.add_command(ConvertGroup(name="convert", help="Convert a raw dataset into OU
 
 @cli.command()
 @click.argument("out", type=click.Path(path_type=Path))
-@click.option("--json", "as_json", is_flag=True, help="Print the statistics as JSON.")
+@json_option
 @click.option("--split", default="train", show_default=True, help="Split shown in the Table 1 layout.")
 def stats(out: Path, as_json: bool, split: str) -> None:
     """Per dataset and split: windows with each modality (the paper's Table 1), sequences, agents, hours.
@@ -120,51 +145,68 @@ def stats(out: Path, as_json: bool, split: str) -> None:
     from . import open as open_dataset
     from .stats import compute_stats, render_stats
 
-    result = compute_stats(open_dataset(out))
-    click.echo(json.dumps(result, indent=2) if as_json else render_stats(result, split))
+    ds = open_dataset(out)
+    splits = {sp for d in ds.datasets for sp in ds.splits(d)}
+    given = click.get_current_context().get_parameter_source("split") != click.core.ParameterSource.DEFAULT
+    if given and split not in splits:
+        raise unknown_choice("split", split, splits, out)
+    result = compute_stats(ds)
+    if as_json:
+        echo_json(result)
+    else:
+        click.echo(render_stats(result, split))
 
 
 @cli.command()
 @click.argument("out", type=click.Path(path_type=Path))
 @click.option("--no-physics", is_flag=True, help="Skip the speed and bone-length checks.")
-def validate(out: Path, no_physics: bool) -> None:
+@json_option
+@quiet_option
+@progress_option
+def validate(out: Path, no_physics: bool, as_json: bool, quiet: bool, progress: bool | None) -> None:
     """Check schema, dtypes, shapes, checksums, key order, windows and physical plausibility.
 
     Example: unihumotion validate ./out
     """
     from .validate import validate as run_validate
 
-    if sys.stderr.isatty():
-        with click.progressbar(length=1, label="validating", file=click.get_text_stream("stderr")) as bar:
-            def progress(i: int, n: int) -> None:
-                bar.length = n
-                bar.update(1)
+    with progress_bar(None, "validating", progress, unit="shard") as bar:
+        def step(i: int, n: int) -> None:
+            if i == 0:
+                bar.set_total(n)
+            bar.update(1)
 
-            rep = run_validate(out, physics=not no_physics, progress=progress)
-    else:
-        rep = run_validate(out, physics=not no_physics)
-    for w in rep.warnings:
-        click.echo(f"warning: {w}")
+        rep = run_validate(out, physics=not no_physics, progress=step)
+    if as_json:
+        echo_json({"ok": rep.ok, "errors": rep.errors, "warnings": rep.warnings, "checked": rep.checked})
+        if not rep.ok:
+            sys.exit(1)
+        return
+    if not quiet:
+        for w in rep.warnings:
+            click.echo(f"warning: {w}")
     for e in rep.errors:
         click.echo(f"error: {e}")
     checked = ", ".join(f"{v:,} {k}" for k, v in rep.checked.items())
     if not rep.ok:
         click.echo(f"INVALID: {len(rep.errors)} error(s) ({checked})")
         sys.exit(1)
-    click.echo(f"OK: {checked}; {len(rep.warnings)} warning(s)")
+    info(f"OK: {checked}; {len(rep.warnings)} warning(s)")
 
 
 @cli.command()
 @click.argument("out", type=click.Path(path_type=Path))
-@click.option("--setting", "settings", multiple=True, help="Named frame setting(s) from the schema.")
-@click.option("--obs", type=float, help="Custom observation seconds (with --pred, --fps, --name).")
-@click.option("--pred", type=float, help="Custom prediction seconds.")
-@click.option("--fps", type=float, help="Custom window fps.")
+@names_option("--setting", "settings", what="frame setting", help="Named frame setting(s) from the schema.")
+@click.option("--obs", type=float, help="Custom observation seconds (with --pred, --fps, --name)  [default: none]")
+@click.option("--pred", type=float, help="Custom prediction seconds  [default: none]")
+@click.option("--fps", type=float, help="Custom window fps  [default: none]")
 @click.option("--name", default=None, help="Name of the custom setting (default obsS_predS_fps).")
 @click.option("--stride", type=int, default=None, help="Window start stride (default: the conversion's).")
-@click.option("--dataset", "datasets", multiple=True, help="Only these datasets.")
-def windows(out: Path, settings: tuple[str, ...], obs: float | None, pred: float | None, fps: float | None,
-            name: str | None, stride: int | None, datasets: tuple[str, ...]) -> None:
+@names_option("--datasets", "--dataset", "datasets", what="dataset", help="Only these datasets (default: all).")
+@json_option
+@quiet_option
+def windows(out: Path, settings: list[str], obs: float | None, pred: float | None, fps: float | None,
+            name: str | None, stride: int | None, datasets: list[str], as_json: bool, quiet: bool) -> None:
     """Rebuild window files for another frame setting without converting again.
 
     Example: unihumotion windows ./out --obs 3.2 --pred 4.8 --fps 2.5 --name eth8_12
@@ -179,34 +221,41 @@ def windows(out: Path, settings: tuple[str, ...], obs: float | None, pred: float
     if not settings and custom is None:
         raise UnihumotionError("name a --setting or give --obs/--pred/--fps")
     counts = rebuild_windows(out, list(settings), stride=stride, datasets=list(datasets) or None, custom=custom)
+    if as_json:
+        echo_json({"out": str(out), "windows": counts})
+        return
     for k, v in counts.items():
-        click.echo(f"{k}: {v:,} windows")
+        info(f"{k}: {v:,} windows")
 
 
 @cli.command()
 @click.argument("dataset")
 @click.argument("raw", type=click.Path(path_type=Path))
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (the same seed, the same files).")
 @click.option("--size", type=int, default=2, show_default=True, help="Roughly the number of sequences.")
-def synth(dataset: str, raw: Path, seed: int, size: int) -> None:
+@quiet_option
+def synth(dataset: str, raw: Path, seed: int, size: int, quiet: bool) -> None:
     """Write a synthetic raw dataset in DATASET's official layout (seeded).
 
     Example: unihumotion synth jta ./raw/jta --size 4
     """
-    from converters.registry import get_converter
+    from converters.registry import available, get_converter
 
     from .convert import write_synth_marker
 
+    if dataset not in available():
+        raise unknown_choice("converter", dataset, available())
     cls = get_converter(dataset)
     if raw.exists() and any(raw.iterdir()):
         raise UnihumotionError("exists and is not empty; choose a new folder", raw)
     cls.synthesize(raw, seed=seed, size=size)
     write_synth_marker(raw, dataset, seed, size)
-    click.echo(f"wrote synthetic {dataset} raw data to {raw}")
+    info(f"wrote synthetic {dataset} raw data to {raw}")
 
 
 @cli.command(name="list")
-def list_cmd() -> None:
+@json_option
+def list_cmd(as_json: bool) -> None:
     """List converters and frame settings.
 
     Example: unihumotion list
@@ -216,6 +265,21 @@ def list_cmd() -> None:
     from .schema import get_schema
 
     schema = get_schema()
+    if as_json:
+        convs: dict[str, Any] = {}
+        for name in available():
+            try:
+                cls = get_converter(name)
+                spec = schema.dataset(name)
+                convs[name] = {"title": cls.title, "source_fps": str(cls.source_fps),
+                               "default_fps": float(spec.default_fps) if spec else None}
+            except UnihumotionError as err:
+                convs[name] = {"unavailable": str(err)}
+        echo_json({"schema": schema.version, "converters": convs, "frame_settings": {
+            fs.name: {"obs_seconds": fs.obs_seconds, "pred_seconds": fs.pred_seconds, "fps": float(fs.fps),
+                      "obs_frames": fs.obs_frames, "pred_frames": fs.pred_frames, "description": fs.description}
+            for fs in schema.frame_settings.values()}})
+        return
     click.echo(f"schema {schema.version}\n\nconverters:")
     for name in available():
         try:
@@ -233,7 +297,9 @@ def list_cmd() -> None:
 
 @cli.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
-def merge(inputs: tuple[Path, ...]) -> None:
+@json_option
+@quiet_option
+def merge(inputs: tuple[Path, ...], as_json: bool, quiet: bool) -> None:
     """Join OUT_1 ... OUT_K (e.g. --num-shards slices) into a new OUT without re-encoding track shards.
 
     Example: unihumotion merge ./out-0 ./out-1 ./out
@@ -243,14 +309,20 @@ def merge(inputs: tuple[Path, ...]) -> None:
     if len(inputs) < 2:
         raise UnihumotionError("merge needs at least one input and the output: OUT_1 ... OUT_K OUT")
     m = merge_outputs(list(inputs[:-1]), inputs[-1])
-    click.echo(f"merged {len(inputs) - 1} directories: {', '.join(m.datasets)} -> {inputs[-1]}")
+    if as_json:
+        echo_json({"inputs": [str(p) for p in inputs[:-1]], "out": str(inputs[-1]), "datasets": list(m.datasets)})
+        return
+    info(f"merged {len(inputs) - 1} directories: {', '.join(m.datasets)} -> {inputs[-1]}")
 
 
 @cli.command()
 @click.argument("out", type=click.Path(path_type=Path))
-@click.option("--to", "fmt", type=click.Choice(["parquet", "hdf5"]), required=True)
+@click.option("--to", "fmt", type=click.Choice(["parquet", "hdf5"]), required=True,
+              help="Format of DEST's track shards.")
 @click.argument("dest", type=click.Path(path_type=Path))
-def reformat(out: Path, fmt: str, dest: Path) -> None:
+@json_option
+@quiet_option
+def reformat(out: Path, fmt: str, dest: Path, as_json: bool, quiet: bool) -> None:
     """Copy OUT into DEST with its track shards in another format (round-trips exactly).
 
     Example: unihumotion reformat ./out --to hdf5 ./out-h5
@@ -258,10 +330,13 @@ def reformat(out: Path, fmt: str, dest: Path) -> None:
     from .convert import reformat_output
 
     reformat_output(out, dest, fmt)
-    click.echo(f"wrote {dest} ({fmt})")
+    if as_json:
+        echo_json({"out": str(out), "dest": str(dest), "format": fmt})
+        return
+    info(f"wrote {dest} ({fmt})")
 
 
-@cli.group()
+@cli.group(context_settings=CONTEXT_SETTINGS)
 def export() -> None:
     """Write OUT's data in another tool's format.
 
@@ -273,7 +348,7 @@ def export() -> None:
 @click.argument("out", type=click.Path(path_type=Path))
 @click.argument("dest", type=click.Path(path_type=Path))
 @click.option("--dataset", default=None, help="Dataset to export (default: the only one in OUT).")
-@click.option("--split", "splits", multiple=True, help="Split(s) to export (repeatable; default: all).")
+@names_option("--split", "splits", what="split", help="Split(s) to export (default: all).")
 @click.option("--setting", default="trajnetpp", show_default=True,
               help="Frame setting whose scenes (or windows) become the scene records.")
 @click.option("--scenes", type=click.Choice(["auto", "source", "windows", "none"]), default="auto",
@@ -282,8 +357,10 @@ def export() -> None:
 @click.option("--frame-step", type=click.IntRange(min=1), default=1, show_default=True,
               help="Written frame number = OUT's frame number x this (Trajnet++'s ETH/UCY files use 10).")
 @click.option("--overwrite", is_flag=True, help="Replace files that already exist in DEST.")
-def export_trajnetpp_cmd(out: Path, dest: Path, dataset: str | None, splits: tuple[str, ...], setting: str,
-                         scenes: str, frame_step: int, overwrite: bool) -> None:
+@json_option
+@quiet_option
+def export_trajnetpp_cmd(out: Path, dest: Path, dataset: str | None, splits: list[str], setting: str,
+                         scenes: str, frame_step: int, overwrite: bool, as_json: bool, quiet: bool) -> None:
     """Write Trajnet++ ndjson (scene and track records): DEST/<split>/<sequence>.ndjson, one file per sequence.
 
     The files read with trajnetplusplustools' Reader and convert back with `unihumotion convert trajnetpp DEST`
@@ -293,10 +370,14 @@ def export_trajnetpp_cmd(out: Path, dest: Path, dataset: str | None, splits: tup
     """
     from .export import export_trajnetpp
 
-    rep = export_trajnetpp(out, dest, dataset, splits, setting=setting, scenes=scenes, frame_step=frame_step,
+    rep = export_trajnetpp(out, dest, dataset, tuple(splits), setting=setting, scenes=scenes, frame_step=frame_step,
                            overwrite=overwrite)
+    if as_json:
+        echo_json({"dest": str(dest), "files": len(rep.files), "tracks": rep.tracks, "scenes": rep.scenes,
+                   "scene_source": rep.scene_source})
+        return
     where = "; ".join(f"{sp}: scenes from {src}" for sp, src in rep.scene_source.items())
-    click.echo(f"wrote {len(rep.files)} files, {rep.tracks:,} track and {rep.scenes:,} scene records ({where}) "
+    info(f"wrote {len(rep.files)} files, {rep.tracks:,} track and {rep.scenes:,} scene records ({where}) "
                f"-> {dest}")
 
 
@@ -313,8 +394,10 @@ def export_trajnetpp_cmd(out: Path, dest: Path, dataset: str | None, splits: tup
 @click.option("--end", type=float, default=None, help="Last second to show (default: the sequence's end).")
 @click.option("--ego", type=int, default=None,
               help="Agent in the side panel (default: the one with the most predictions, else the most pose).")
+@json_option
+@quiet_option
 def view(out: Path, dataset: str, split: str | None, sequence: str | None, predictions: Path | None, dest: Path,
-         start: float | None, end: float | None, ego: int | None) -> None:
+         start: float | None, end: float | None, ego: int | None, as_json: bool, quiet: bool) -> None:
     """Write one sequence as a self-contained HTML page: tracks, boxes, skeletons, predictions, a scrubber.
 
     Open it in any browser (no network needed); add #t=SECONDS to its URL to open it at that time.
@@ -324,17 +407,23 @@ def view(out: Path, dataset: str, split: str | None, sequence: str | None, predi
     from .view import write_view
 
     r = write_view(out, dataset, split, sequence, dest, predictions=predictions, start=start, end=end, ego=ego)
+    if as_json:
+        echo_json({"out": str(dest), "bytes": r.bytes, "agents": r.agents, "frames": r.frames, "fps": r.fps / r.step,
+                   "predictions": r.predictions, "notes": list(r.notes)})
+        return
     for note in r.notes:
-        click.echo(f"note: {note}")
+        info(f"note: {note}")
     preds = f", {r.predictions:,} predictions" if r.predictions else ""
-    click.echo(f"wrote {dest} ({r.bytes / 1e6:.1f} MB: {r.agents} agent{'s' * (r.agents != 1)}, {r.frames:,} frames at "
+    info(f"wrote {dest} ({r.bytes / 1e6:.1f} MB: {r.agents} agent{'s' * (r.agents != 1)}, {r.frames:,} frames at "
                f"{r.fps / r.step:g} fps{preds}); open it in a browser, #t=SECONDS opens it at a time")
 
 
 @cli.command()
 @click.option("--check", is_flag=True, help="Fail if docs/schema.md or docs/datasets.md is out of date.")
-@click.option("--docs-dir", type=click.Path(path_type=Path), default=Path("docs"), show_default=True)
-def docs(check: bool, docs_dir: Path) -> None:
+@click.option("--docs-dir", type=click.Path(path_type=Path), default=Path("docs"), show_default=True,
+              help="Folder of the rendered files.")
+@quiet_option
+def docs(check: bool, docs_dir: Path, quiet: bool) -> None:
     """Render docs/schema.md and docs/datasets.md from the schema file and the converters.
 
     Example: unihumotion docs --check
@@ -344,7 +433,7 @@ def docs(check: bool, docs_dir: Path) -> None:
     stale = render_all(docs_dir, check=check)
     if check and stale:
         raise UnihumotionError(f"out of date: {', '.join(stale)}; run `unihumotion docs`")
-    click.echo("docs up to date" if check else f"wrote {docs_dir}/schema.md and {docs_dir}/datasets.md")
+    info("docs up to date" if check else f"wrote {docs_dir}/schema.md and {docs_dir}/datasets.md")
 
 
 _OS_HINTS = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded",

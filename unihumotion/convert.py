@@ -33,6 +33,7 @@ import pyarrow.compute as pc
 from converters.base import SYNTH_MARKER, Converter, SequenceRef
 from converters.registry import get_converter
 
+from .cliutil import progress_bar
 from .errors import UnihumotionError
 from .locking import lock_output, lock_outputs
 from .manifest import DatasetEntry, Manifest, ShardEntry
@@ -394,7 +395,7 @@ def convert_dataset(
     shard_index: int = 0,
     options: dict[str, Any] | None = None,
     max_rows_per_shard: int = 2_000_000,
-    progress: bool = False,
+    progress: bool | None = False,
     follow_symlinks: bool = False,
     lock_timeout: float | None = None,
 ) -> DatasetEntry:
@@ -402,6 +403,7 @@ def convert_dataset(
 
     A symlink under ``raw`` that leads outside it is refused unless ``follow_symlinks`` (then one warning).
     ``lock_timeout``: seconds to wait for another process writing ``out`` (default: as long as it takes).
+    ``progress``: a bar on stderr (None: when stderr is a terminal; True forces it; False, the default: none).
     """
     schema = get_schema()
     raw, out = Path(raw), Path(out)
@@ -452,7 +454,7 @@ def convert_dataset(
         scenes_left_out = 0  # source scenes whose ego lacks a trajectory on some frame (e.g. cut by --max-gap)
         counts = {"sequences": {}, "agents": {}, "frames": {}}
         source_rates: set[float] = set()
-        bar = _progress(progress, len(refs), f"converting {dataset}")
+        bar = progress_bar(len(refs), f"converting {dataset}", progress, unit="seq")
         try:
             job = _Job(target_fps, max_gap, tuple(frame_settings), stride)
             for table, seq_windows, seq_scenes, src_fps in _results(conv, dataset, raw, options, refs, job, workers):
@@ -474,7 +476,7 @@ def convert_dataset(
                         scenes.setdefault((sp, fs.name), []).append(sc)
                     scenes_left_out += left_out
         finally:
-            bar.finish()
+            bar.close()
             for w in writers.values():
                 w.close()
         if not writers:
@@ -665,37 +667,6 @@ def _merge_entry(into: DatasetEntry, other: DatasetEntry, where: Path) -> None:
     left_out = into.info.get("source_scenes_left_out", 0) + other.info.get("source_scenes_left_out", 0)
     if left_out:
         into.info["source_scenes_left_out"] = left_out
-
-
-class _NoBar:
-    def update(self, n: int) -> None:
-        pass
-
-    def finish(self) -> None:
-        pass
-
-
-class _Bar:
-    """A click progress bar on stderr that can be driven by hand."""
-
-    def __init__(self, total: int, label: str):
-        import click
-
-        self._bar = click.progressbar(length=total, label=label, file=click.get_text_stream("stderr"),
-                                      show_pos=True, show_eta=True)
-        self._bar.__enter__()
-
-    def update(self, n: int) -> None:
-        self._bar.update(n)
-
-    def finish(self) -> None:
-        self._bar.__exit__(None, None, None)
-
-
-def _progress(enabled: bool, total: int, label: str) -> _Bar | _NoBar:
-    import sys
-
-    return _Bar(total, label) if enabled and sys.stderr.isatty() else _NoBar()
 
 
 def write_synth_marker(raw: Path, dataset: str, seed: int, size: int) -> None:
