@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 import traceback
 
@@ -372,8 +371,8 @@ def _with_scenario(f):
 
 @navigate_group.command("simulate", epilog="Example: mtm navigate simulate --episodes 1000 --out raw/crowdnav\n\n"
                         "then: unihumotion convert trajnetpp raw/crowdnav out/crowdnav")
-@click.option("--episodes", required=True, type=click.IntRange(1, 1_000_000))
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False), help="new folder for the Trajnet++ tree")
+@click.option("--episodes", required=True, type=click.IntRange(1, 1_000_000), help="number of episodes to simulate")
+@output_option("new folder for the Trajnet++ tree", required=True, dest="out", file_okay=False, extra=("--out",))
 @click.option("--seed", default=1, show_default=True, type=click.IntRange(0, 2**31 - 1),
               help="episode i uses the generator of (seed, i); keep it apart from the seed of `navigate run`")
 @_with_scenario
@@ -389,17 +388,20 @@ def navigate_simulate_cmd(episodes, out, seed, kind, humans, human_model) -> Non
 
 @navigate_group.command("run", epilog="Example: mtm navigate run --predictor mtm --checkpoint runs/nav/best.pt "
                         "--episodes 500 --seed 0 --gif episode.gif")
-@click.option("--predictor", default="none", show_default=True, type=click.Choice(["none", "cv", "oracle", "mtm"]))
-@click.option("--checkpoint", default=None, type=click.Path(exists=True, dir_okay=False), help="for --predictor mtm")
-@click.option("--episodes", default=500, show_default=True, type=click.IntRange(1, 1_000_000))
-@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**31 - 1))
+@click.option("--predictor", default="none", show_default=True, type=click.Choice(["none", "cv", "oracle", "mtm"]),
+              help="none, constant velocity, the true future (oracle) or a checkpoint (mtm)")
+@click.option("--checkpoint", default=None, type=click.Path(exists=True, dir_okay=False), help="for --predictor mtm  [default: none]")
+@click.option("--episodes", default=500, show_default=True, type=click.IntRange(1, 1_000_000),
+              help="paired episodes (the same for every predictor at one seed)")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**31 - 1), help="episode seed")
 @_with_scenario
 @click.option("--baseline/--no-baseline", default=True, show_default=True,
               help="also run the same episodes without a predictor and report the paired difference")
-@click.option("--json", "as_json", is_flag=True, help="print the result as one JSON object")
-@click.option("--out", "out", default=None, type=click.Path(dir_okay=False), help="also write the JSON here")
-@click.option("--gif", "gif", default=None, type=click.Path(dir_okay=False), help="animation of one episode")
-@click.option("--gif-episode", default=0, show_default=True, type=click.IntRange(min=0))
+@json_option
+@output_option("also write the JSON here  [default: not written]", dest="out", dir_okay=False, extra=("--out",))
+@click.option("--gif", "gif", default=None, type=click.Path(dir_okay=False), help="animation of one episode  [default: none]")
+@click.option("--gif-episode", default=0, show_default=True, type=click.IntRange(min=0),
+              help="which episode --gif animates")
 @click.option("--threads", default=1, show_default=True, type=click.IntRange(1, 256), help="torch threads (mtm)")
 def navigate_run_cmd(predictor, checkpoint, episodes, seed, kind, humans, human_model, baseline, as_json, out, gif,
                      gif_episode, threads) -> None:
@@ -430,7 +432,7 @@ def navigate_run_cmd(predictor, checkpoint, episodes, seed, kind, humans, human_
 
         ep = make_episode(seed, gif_episode, scenario, pred.horizon + 2 * scenario.dt)
         write_gif(gif, ep, run_episode(ep, pred, keep=True), predictor)
-    text = json.dumps(summary, indent=2) + "\n"
+    text = dumps(summary) + "\n"
     if out:
         write_text_atomic(out, text)
     if as_json:

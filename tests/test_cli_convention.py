@@ -47,10 +47,7 @@ def _walk(cmd: click.Command, ctx: click.Context, path: list[str]):
 def _commands():
     for root, name in ((uh_cli, "unihumotion"), (mtm_cli, "mtm")):
         ctx = root.make_context(name, [], resilient_parsing=True)
-        for path, cmd, sub in _walk(root, ctx, [name]):
-            if path[:2] == ["mtm", "navigate"]:
-                continue  # its own engineer adopts the convention (cliutil) there
-            yield path, cmd, sub
+        yield from _walk(root, ctx, [name])
 
 
 @pytest.fixture(scope="module")
