@@ -17,13 +17,13 @@ import numpy as np
 import torch
 
 from unihumotion.errors import UnihumotionError
-from unihumotion.reader import WindowBatch, from_frame
+from unihumotion.reader import WindowBatch
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
 from .config import Config
 from .data import OBS_MODALITIES, prepare
 from .model import MultiTransmotion
-from .predict import world_pose
+from .predict import to_world, world_pose
 
 
 @dataclass
@@ -131,8 +131,7 @@ class Predictor:
         except ValueError as err:  # frame rates or horizons the model's time tables do not hold
             raise UnihumotionError(f"{err}", self.where) from None
         o = {k: v.cpu() for k, v in o.items()}
-        origin, angle = b.origin.numpy(), b.angle.numpy()
-        modes = from_frame("traj", o["traj"].permute(0, 2, 1, 3).numpy(), origin, angle)  # (B, K, Tp, 2)
+        modes = to_world(b, o["traj"]).permute(0, 2, 1, 3).numpy()  # (B, K, Tp, 2), as mtm predict
         scores = torch.softmax(o["scores"], -1).numpy()
         pose = world_pose(b, o, self.cfg.train.pose_mode)
         if single:

@@ -50,6 +50,3 @@ class ConstantVelocity(nn.Module):
             out["pose"] = lastpose[:, None].expand(B, b.pose_pred_frames, *lastpose.shape[1:])
             out["pose_valid"] = (li >= 0)[:, None].expand(B, b.pose_pred_frames, -1)
         return out
-
-
-BASELINES = {"cv": ConstantVelocity, "zero-velocity": ConstantVelocity}

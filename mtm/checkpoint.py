@@ -14,6 +14,7 @@ import hashlib
 import io
 import pickle
 import random
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -125,10 +126,12 @@ def check_state(model: MultiTransmotion, state: dict[str, torch.Tensor], where: 
         raise ConfigError(f"tensor {extra[0]} of the checkpoint is not in the model its config builds", where)
 
 
-def model_from_checkpoint(ck: dict[str, Any], where: str | Path = "checkpoint") -> tuple[MultiTransmotion, Config]:
-    """The model a checkpoint's config builds, with its weights (strict: every tensor, every shape)."""
+def model_from_checkpoint(ck: dict[str, Any], where: str | Path = "checkpoint",
+                          build: Callable[[Config], torch.nn.Module] | None = None) -> tuple[MultiTransmotion, Config]:
+    """The model a checkpoint's config builds, with its weights (strict: every tensor, every shape). ``build``
+    makes another model from the config (as :func:`mtm.train.train`'s, e.g. the LSTM baseline's)."""
     cfg = Config.from_dict(ck["config"], where=f"{where} config")
-    model = MultiTransmotion(cfg.model, cfg.mask)
+    model = build(cfg) if build is not None else MultiTransmotion(cfg.model, cfg.mask)
     check_state(model, ck["model"], where)
     model.load_state_dict(ck["model"])
     return model, cfg

@@ -64,6 +64,33 @@ def _check_fields(obj: Any, prefix: str, where: str) -> None:
         setattr(obj, f.name, _checked(getattr(obj, f.name), hints[f.name], f"{prefix}.{f.name}", where))
 
 
+def dataclass_from_table(cls: type, raw: Any, prefix: str, where: str) -> Any:
+    """A config or recipe dataclass from the TOML table ``[prefix]``: unknown keys and wrong types are one line
+    naming the file and key (a ``dict[str, float]`` field holds numbers; a list of dataclasses is ``[[prefix.key]]``)."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: [{prefix}] must be a table, got {_show(raw)} ({type(raw).__name__})")
+    names = [f.name for f in fields(cls)]
+    hints = get_type_hints(cls)
+    kw: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key not in names:
+            raise ConfigError(f"{where}: unknown key {prefix}.{key}; known: {', '.join(names)}")
+        tp, name = hints[key], f"{prefix}.{key}"
+        if get_origin(tp) is dict:
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where}: {name} must be a table, got {_show(value)} ({type(value).__name__})")
+            if get_args(tp)[1] is float:
+                value = {k: _checked(v, float, f"{name}.{k}", where) for k, v in value.items()}
+            kw[key] = dict(value)
+        elif get_origin(tp) is list and isinstance(get_args(tp)[0], type) and hasattr(get_args(tp)[0], "__dataclass_fields__"):
+            if not isinstance(value, list):
+                raise ConfigError(f"{where}: {name} must be an array of tables ([[{name}]]), got {_show(value)}")
+            kw[key] = [dataclass_from_table(get_args(tp)[0], v, f"{name}[{i}]", where) for i, v in enumerate(value)]
+        else:
+            kw[key] = _checked(value, tp, name, where)
+    return cls(**kw)
+
+
 @dataclass
 class ModelConfig:
     d_model: int = 128
@@ -163,15 +190,7 @@ class Config:
             if key not in known:
                 raise ConfigError(f"{where}: unknown table [{key}]; known: {', '.join(known)}")
         for name, cls in known.items():
-            table = raw.get(name, {})
-            if not isinstance(table, dict):
-                raise ConfigError(f"{where}: [{name}] must be a table, got {_show(table)} ({type(table).__name__})")
-            names = {f.name: f for f in fields(cls)}
-            for key in table:
-                if key not in names:
-                    raise ConfigError(f"{where}: unknown key {name}.{key}; known: {', '.join(names)}")
-            hints = get_type_hints(cls)
-            parts[name] = cls(**{k: _checked(v, hints[k], f"{name}.{k}", where) for k, v in table.items()})
+            parts[name] = dataclass_from_table(cls, raw.get(name, {}), name, where)
         cfg = Config(**parts)
         cfg.validate(where)
         return cfg
@@ -248,8 +267,14 @@ def load_config(path: str | Path | None = None) -> Config:
         raise ConfigError(f"no config file {path!r} and no shipped config of that name; shipped: {', '.join(shipped_configs())}")
     if not p.is_file():
         raise ConfigError(f"config file not found: {p}")
+    return Config.from_dict(read_toml(p), where=str(p))
+
+
+def read_toml(p: Path) -> dict[str, Any]:
+    """The tables of a TOML file (a config or a recipe); one that cannot be read, is not UTF-8 or not TOML is one
+    line naming the file (and the line)."""
     try:
-        raw = tomllib.loads(p.read_bytes().decode("utf-8"))
+        return tomllib.loads(p.read_bytes().decode("utf-8"))
     except OSError as e:
         raise ConfigError(f"{p}: cannot read: {e.strerror or e}") from None
     except UnicodeDecodeError as e:
@@ -257,7 +282,6 @@ def load_config(path: str | Path | None = None) -> Config:
         raise ConfigError(f"{p}:{line}: not UTF-8 text (byte {e.object[e.start]:#04x})") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
-    return Config.from_dict(raw, where=str(p))
 
 
 def shipped_configs() -> list[str]:

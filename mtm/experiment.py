@@ -45,15 +45,16 @@ import hashlib
 import json
 import tomllib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, get_args, get_origin, get_type_hints
+from typing import Any
 
+from unihumotion.cliutil import dumps
 from unihumotion.locking import lock_output
 from unihumotion.paths import check_name, inside
 
-from .config import MODALITIES, Config, ConfigError, _checked, _show, load_config
+from .config import MODALITIES, Config, ConfigError, dataclass_from_table, load_config, read_toml
 
 MODELS = ("mtm", "lstm", "cv", "zero-velocity")
 BASELINE_MODELS = ("cv", "zero-velocity")
@@ -178,49 +179,23 @@ class Recipe:
         return list(dict.fromkeys(names))
 
 
-def _table(cls: type, raw: Any, prefix: str, where: str) -> Any:
-    """A recipe dataclass from a TOML table: unknown keys and wrong types are one line naming the file and key."""
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{where}: [{prefix}] must be a table, got {_show(raw)} ({type(raw).__name__})")
-    names = [f.name for f in fields(cls)]
-    hints = get_type_hints(cls)
-    kw: dict[str, Any] = {}
-    for key, value in raw.items():
-        if key not in names:
-            raise ConfigError(f"{where}: unknown key {prefix}.{key}; known: {', '.join(names)}")
-        tp, name = hints[key], f"{prefix}.{key}"
-        if get_origin(tp) is dict:
-            if not isinstance(value, dict):
-                raise ConfigError(f"{where}: {name} must be a table, got {_show(value)} ({type(value).__name__})")
-            if get_args(tp)[1] is float:
-                value = {k: _checked(v, float, f"{name}.{k}", where) for k, v in value.items()}
-            kw[key] = dict(value)
-        elif get_origin(tp) is list and isinstance(get_args(tp)[0], type) and hasattr(get_args(tp)[0], "__dataclass_fields__"):
-            if not isinstance(value, list):
-                raise ConfigError(f"{where}: {name} must be an array of tables ([[{name}]]), got {_show(value)}")
-            kw[key] = [_table(get_args(tp)[0], v, f"{name}[{i}]", where) for i, v in enumerate(value)]
-        else:
-            kw[key] = _checked(value, tp, name, where)
-    return cls(**kw)
-
-
 def recipe_from_dict(raw: dict[str, Any], name: str, where: str) -> Recipe:
     """Parse and check a recipe (types, names, references between tables); configs are checked by :func:`plan`."""
     known = ("experiment", "pretrain", "task", "variant")
     for key in raw:
         if key not in known:
             raise ConfigError(f"{where}: unknown table [{key}]; known: {', '.join(known)}")
-    info = _table(ExperimentInfo, raw.get("experiment", {}), "experiment", where)
+    info = dataclass_from_table(ExperimentInfo, raw.get("experiment", {}), "experiment", where)
     for key, kind in (("pretrain", "pre-training"), ("task", "task")):
         if not isinstance(raw.get(key, {}), dict):
             raise ConfigError(f"{where}: [{key}] must hold tables [{key}.NAME], one per {kind}")
-    pre = {check_name(k, "pre-training name", where): _table(Pretrain, v, f"pretrain.{k}", where)
+    pre = {check_name(k, "pre-training name", where): dataclass_from_table(Pretrain, v, f"pretrain.{k}", where)
            for k, v in raw.get("pretrain", {}).items()}
-    tasks = {check_name(k, "task name", where): _table(Task, v, f"task.{k}", where)
+    tasks = {check_name(k, "task name", where): dataclass_from_table(Task, v, f"task.{k}", where)
              for k, v in raw.get("task", {}).items()}
     if not isinstance(raw.get("variant", []), list):
         raise ConfigError(f"{where}: variant must be an array of tables ([[variant]])")
-    variants = [_table(Variant, v, f"variant[{i}]", where) for i, v in enumerate(raw.get("variant", []))]
+    variants = [dataclass_from_table(Variant, v, f"variant[{i}]", where) for i, v in enumerate(raw.get("variant", []))]
     r = Recipe(name, where, info, pre, tasks, variants, raw)
     _check_recipe(r)
     return r
@@ -315,24 +290,17 @@ def load_recipe(name: str | Path) -> Recipe:
         if not shipped.is_file():
             raise ConfigError(f"no experiment {str(name)!r}; shipped: {', '.join(shipped_recipes())} "
                               "(or give a recipe's .toml path)")
-        text, where, rname = shipped.read_text(encoding="utf-8"), f"mtm/experiments/{name}.toml", str(name)
+        where, rname = f"mtm/experiments/{name}.toml", str(name)
+        try:
+            raw = tomllib.loads(shipped.read_text(encoding="utf-8"))
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{where}: not valid TOML: {e}") from None
     else:
         if not p.is_file():
             raise ConfigError(f"recipe file not found: {p}")
-        try:
-            data = p.read_bytes()
-            text = data.decode("utf-8")
-        except OSError as e:
-            raise ConfigError(f"{p}: cannot read: {e.strerror or e}") from None
-        except UnicodeDecodeError as e:
-            line = data[:e.start].count(b"\n") + 1
-            raise ConfigError(f"{p}:{line}: not UTF-8 text") from None
+        raw = read_toml(p)
         where, rname = str(p), p.stem
         check_name(rname, "experiment name (the recipe file's stem)", where)
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{where}: not valid TOML: {e}") from None
     return recipe_from_dict(raw, rname, where)
 
 
@@ -631,7 +599,7 @@ class Runner:
                     self.log(f"  {'resuming' if resume else 'training'} {u.folder} "
                              + (f"({left:.1f} of {u.minutes:.1f} min left)" if resume and u.minutes else
                                 f"({u.minutes:.1f} min)" if u.minutes else f"(steps {u.max_steps or 'by epochs'})"))
-                    write_text_atomic(folder / "train.json", json.dumps(u.spec, indent=2) + "\n")
+                    write_text_atomic(folder / "train.json", dumps(u.spec) + "\n")
                     init_ck = self.out / "train" / u.init.folder / "best.pt" if u.init else None
                     train(self.ds, copy.deepcopy(u.cfg), folder, init=init_ck if not resume else None, resume=resume,
                           datasets=u.datasets, setting=u.setting, max_steps=u.max_steps, max_minutes=left,
@@ -643,14 +611,14 @@ class Runner:
                         "epoch": finished.get("epoch"), "minutes": round(trained, 3),
                         "stopped_by_time": finished.get("stopped_by_time"), "best_val": finished.get("best_val"),
                         "init": init["key"] if init else None, "spec": u.spec}
-                write_text_atomic(folder / "done.json", json.dumps(done, indent=2) + "\n")
+                write_text_atomic(folder / "done.json", dumps(done) + "\n")
         self.done[u.key] = done
         return done
 
     def evaluate(self, run: Run) -> dict[str, Any]:
         """Score ``run`` on its test split (the same harness as ``mtm eval``)."""
         from .baselines import ConstantVelocity
-        from .checkpoint import check_state, load_checkpoint, model_from_checkpoint
+        from .checkpoint import load_checkpoint, model_from_checkpoint
         from .data import open_sources
         from .evaluate import evaluate_source
         from .lstm import LSTMBaseline
@@ -660,14 +628,8 @@ class Runner:
             model, cfg, ck_rel = ConstantVelocity(), run.cfg, None
         else:
             ck_rel = f"train/{run.unit.folder}/{ev['checkpoint']}.pt"
-            ck = load_checkpoint(self.out / ck_rel)
-            if run.unit.model == "lstm":
-                cfg = Config.from_dict(ck["config"], where=f"{self.out / ck_rel} config")
-                model = LSTMBaseline(cfg.model)
-                check_state(model, ck["model"], self.out / ck_rel)
-                model.load_state_dict(ck["model"])
-            else:
-                model, cfg = model_from_checkpoint(ck, self.out / ck_rel)
+            model, cfg = model_from_checkpoint(load_checkpoint(self.out / ck_rel), self.out / ck_rel,
+                                               build=LSTMBaseline.from_config if run.unit.model == "lstm" else None)
         sources = open_sources(self.ds, ev["split"], [ev["dataset"]], ev["setting"], scenes=ev["scenes"],
                                verify=self.verify)
         if not sources:
@@ -712,7 +674,7 @@ class Runner:
                    "test_split": run.eval["split"], "quick": p.quick, "spec_key": run.key, "spec": run.spec,
                    "recipe": {"name": p.recipe.name, "file": _portable(p.recipe.where), "budget_minutes": p.minutes,
                               "default_minutes": p.default_minutes, "tables": p.recipe.raw}}
-            write_text_atomic(path, json.dumps(obj, indent=2, default=str) + "\n")
+            write_text_atomic(path, dumps(obj) + "\n")
             self.log(f"{head}: " + _summary_line(obj, p.recipe.task[run.task].metrics))
             results.append(obj)
         return results

@@ -147,9 +147,10 @@ class MetricAccumulator:
             vals = np.asarray(self.vals.get(key, []), float)
             if select is not None and vals.size:
                 vals = vals[select]
-            if _nanmean(vals.tolist()) is None:
+            mean = _nanmean(vals.tolist())
+            if mean is None:
                 continue
-            out[key] = _nanmean(vals.tolist())
+            out[key] = mean
             per = {}
             for ms in self.ms:
                 v = np.asarray(self.vals.get(f"{key}/{ms}", []), float)

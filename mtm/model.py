@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .baselines import constant_velocity
-from .config import Config, MaskConfig, ModelConfig
+from .config import MaskConfig, ModelConfig
 from .data import Batch
 
 # token types; the trajectory/pose-3D ones go on to the social transformer
@@ -327,7 +327,3 @@ class MultiTransmotion(nn.Module):
 
     def num_params(self) -> int:
         return sum(p.numel() for p in self.parameters())
-
-
-def build_model(cfg: Config) -> MultiTransmotion:
-    return MultiTransmotion(cfg.model, cfg.mask)

@@ -1,24 +1,13 @@
-"""Writing outputs (run folders, JSON, Parquet, figures): an OSError such as a full disk, a read-only target or a
-denied permission becomes the project's one-line error naming the path; text files are written atomically."""
+"""Writing outputs (run folders, JSON, Parquet, figures): checks that an output can be written before any work; the
+atomic writers themselves are :mod:`unihumotion.atomic`."""
 
 from __future__ import annotations
 
 import os
-import secrets
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
+from unihumotion.atomic import write_atomic, write_bytes_atomic, write_text_atomic, writing  # noqa: F401 (mtm's outputs)
 from unihumotion.errors import UnihumotionError
-
-
-@contextmanager
-def writing(path: str | Path) -> Iterator[None]:
-    """Turn an OSError raised while writing ``path`` into ``UnihumotionError`` naming it."""
-    try:
-        yield
-    except OSError as e:
-        raise UnihumotionError(f"cannot write: {e.strerror or e}", path) from None
 
 
 def check_writable(path: str | Path) -> None:
@@ -48,26 +37,3 @@ def check_writable_folder(path: str | Path) -> None:
     check_writable(path)
 
 
-def write_bytes_atomic(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder, fsync, then os.replace: a failure
-    leaves what was at ``path`` untouched, and an OSError becomes the one-line error naming the path."""
-    path = Path(path)
-    with writing(path):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies, as for a plain write
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-
-
-def write_text_atomic(path: str | Path, text: str) -> None:
-    """:func:`write_bytes_atomic` for UTF-8 text."""
-    write_bytes_atomic(path, text.encode("utf-8"))

@@ -32,7 +32,7 @@ from .baselines import ConstantVelocity
 from .checkpoint import load_checkpoint, model_from_checkpoint
 from .config import Config, ConfigError
 from .data import Source, open_data, open_sources, prepare
-from .outputs import check_writable, writing
+from .outputs import check_writable, write_atomic
 from .predict import to_world, world_pose
 
 BASELINES = {"cv": "constant velocity"}  # --baseline NAME -> its label (drawn as "<label> (baseline)")
@@ -471,23 +471,9 @@ def plot_windows(data: str | Path, out: str | Path | None = None, *, checkpoint:
     if out is not None:
         fig = figure(groups, scene=scene)
         try:
-            written.append(_save(Path(out), lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt)))
+            written.append(write_atomic(out, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt)))
         finally:
             plt.close(fig)
     if gif is not None:
-        written.append(_save(Path(gif), lambda tmp: animate(groups[0], tmp, scene=scene, dpi=dpi)))
+        written.append(write_atomic(gif, lambda tmp: animate(groups[0], tmp, scene=scene, dpi=dpi)))
     return written
-
-
-def _save(path: Path, write: Any) -> Path:
-    """``write(tmp)`` then os.replace onto ``path``: a failure leaves what was at ``path`` as it was."""
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")  # the writer may go by the suffix (pillow does)
-    with writing(path):
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write(tmp)
-            tmp.replace(path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
-    return path

@@ -19,13 +19,13 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 
-from unihumotion.reader import rotate_xy
+from unihumotion.reader import UnifiedDataset, rotate_xy
 
 from .checkpoint import load_checkpoint, model_from_checkpoint
 from .config import ConfigError
-from .data import Batch, open_sources
+from .data import Batch, open_data, open_sources
 from .evaluate import batches
-from .outputs import check_writable, check_writable_folder, writing
+from .outputs import check_writable, check_writable_folder, write_atomic
 
 FORMATS = ("parquet", "trajnetpp")
 
@@ -67,8 +67,9 @@ def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split:
     ck = load_checkpoint(checkpoint)
     model, cfg = model_from_checkpoint(ck, checkpoint)
     model.eval()
-    sources = open_sources(data, split, list(datasets) or ck.get("datasets", []), setting or ck.get("setting", ""),
-                           scenes=scenes, verify=verify)
+    ds = open_data(data, verify)  # opened once: the Trajnet++ writer reads its window tables too
+    sources = open_sources(ds, split, list(datasets) or ck.get("datasets", []), setting or ck.get("setting", ""),
+                           scenes=scenes)
     if not sources:
         raise ConfigError(f"no {split!r} {'scenes' if scenes else 'windows'} to predict in {data}")
     names = ["dataset", "split", "setting", "sequence", "ego", "start_frame", "scene_id", "fps", "pred_frames", "k",
@@ -102,22 +103,14 @@ def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split:
     types = {"traj": pa.list_(pa.float32()), "scores": pa.list_(pa.float32()), "pose": pa.list_(pa.float32())}
     table = pa.table({k: pa.array(v, type=types.get(k)) for k, v in cols.items()})
     if fmt == "trajnetpp":
-        write_trajnetpp_predictions(table, data, out, frame_step=frame_step)
+        write_trajnetpp_predictions(table, ds, out, frame_step=frame_step)
         return table.num_rows
-    out = Path(out)
-    tmp = out.with_name(f".{out.name}.tmp")
-    with writing(out):
-        try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(table, tmp)
-            tmp.replace(out)  # a failed run never leaves half a file at OUT
-        finally:
-            if tmp.exists():
-                tmp.unlink()
+    write_atomic(out, lambda tmp: pq.write_table(table, tmp))  # a failed run never leaves half a file at OUT
     return table.num_rows
 
 
-def write_trajnetpp_predictions(table: pa.Table, data: str | Path, out: str | Path, *, frame_step: int = 1) -> list[Path]:
+def write_trajnetpp_predictions(table: pa.Table, data: str | Path | UnifiedDataset, out: str | Path, *,
+                                frame_step: int = 1) -> list[Path]:
     """Predictions (the Parquet layout of :func:`predict`) as Trajnet++ submission files: ``out/<sequence>.ndjson``
     per sequence, i.e. per input file name for Trajnet++ data (a file's sequence is its name).
 
@@ -128,13 +121,12 @@ def write_trajnetpp_predictions(table: pa.Table, data: str | Path, out: str | Pa
     ``unihumotion export trajnetpp --scenes windows`` numbers them); frames are OUT's frame numbers times
     ``frame_step``, as that export writes them. Files are written atomically.
     """
-    from unihumotion import open as open_dataset
     from unihumotion.export import TrajnetScene, scene_sub_tags, write_ndjson
     from unihumotion.paths import check_name, inside
 
     if isinstance(frame_step, bool) or not isinstance(frame_step, int) or frame_step < 1:
         raise ConfigError(f"frame step must be an integer >= 1, got {frame_step!r}")
-    ds = open_dataset(data)
+    ds = open_data(data, verify=False)  # a path, or the dataset predict() opened
     has_scenes = "scene_id" in table.column_names
     files: dict[str, dict] = {}
     owner: dict[str, tuple[str, str]] = {}

@@ -224,12 +224,9 @@ def _plot(g: Group, path: Path) -> None:
     axes[-1].legend(fontsize=6, loc="best")
     fig.suptitle(f"{g.experiment} / {g.task}" + (" (--quick: synthetic smoke run)" if g.quick else ""), fontsize=10)
     fig.tight_layout()
-    from .outputs import writing
+    from .outputs import write_atomic
 
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    with writing(path):
-        fig.savefig(tmp, dpi=110)
-        tmp.replace(path)
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
 
 

@@ -9,12 +9,10 @@ warning, and OUT byte for byte as it was, with nothing left next to it.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import pickle
 import shutil
-import sys
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,12 +24,13 @@ import pytest
 
 from converters.base import Converter, SequenceRef
 from converters.registry import get_converter
-from unihumotion.cli import main as cli_main
 from unihumotion.convert import convert_dataset
 from unihumotion.errors import UnihumotionError
 from unihumotion.schema import get_schema
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.tables import sequence_table
+
+from .conftest import run_inprocess, synthesize_each, tree_bytes
 
 Where = int | str | None  # a line number, a record label, or nothing (a whole-file error)
 Mutation = Callable[[Path], tuple[Path, Where]]
@@ -54,10 +53,7 @@ SYNTH = {  # small fixtures: each case converts up to the broken sequence, so th
 @pytest.fixture(scope="module")
 def pristine(tmp_path_factory) -> dict[str, Path]:
     """The untouched synthetic raw tree of every converter."""
-    root = tmp_path_factory.mktemp("pristine")
-    for name, kw in SYNTH.items():
-        get_converter(name).synthesize(root / name, seed=1, **kw)
-    return {name: root / name for name in SYNTH}
+    return synthesize_each(tmp_path_factory.mktemp("pristine"), SYNTH, seed=1)
 
 
 @pytest.fixture(scope="module")
@@ -67,25 +63,6 @@ def base_out(tmp_path_factory) -> Path:
     get_converter("trajnetpp").synthesize(root / "raw", seed=7, size=1, frames=40, agents=3)
     convert_dataset("trajnetpp", root / "raw", root / "out")
     return root / "out"
-
-
-def digest(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
-
-
-def run_inprocess(monkeypatch, capsys, *args: object) -> tuple[int, str, str, list[str]]:
-    """``unihumotion ARGS`` through the real entry point, in this process: (exit code, stdout, stderr, warnings)."""
-    monkeypatch.setattr(sys, "argv", ["unihumotion", *map(str, args)])
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            cli_main()
-            code = 0
-        except SystemExit as err:
-            code = err.code if isinstance(err.code, int) else 1
-    out, err = capsys.readouterr()
-    return code, out, err, [str(w.message) for w in caught if not issubclass(w.category, DeprecationWarning)]
 
 
 # ---------------------------------------------------------------- mutation helpers
@@ -657,7 +634,7 @@ def test_bad_input_is_refused_with_one_line(case: Case, pristine, base_out, tmp_
     raw, out = tmp_path / "raw", tmp_path / "out"
     shutil.copytree(pristine[case.dataset], raw)
     shutil.copytree(base_out, out)
-    before = digest(out)
+    before = tree_bytes(out)
     path, where = case.mutate(raw)
     code, stdout, stderr, caught = run_inprocess(monkeypatch, capsys, "convert", case.dataset, raw, out,
                                                  "--overwrite", "--quiet")
@@ -669,7 +646,7 @@ def test_bad_input_is_refused_with_one_line(case: Case, pristine, base_out, tmp_
     assert lines[0].startswith(prefix), (prefix, lines[0])
     assert case.match in lines[0], lines[0]
     assert not caught, caught  # e.g. no numpy overflow warning on the way
-    assert digest(out) == before  # nothing already written is lost or changed
+    assert tree_bytes(out) == before  # nothing already written is lost or changed
     leftovers = [p.name for p in tmp_path.iterdir() if p.name not in ("raw", "out") and not p.name.endswith(".lock")]
     assert not leftovers  # no staging folder or stray file next to OUT
 
@@ -693,13 +670,13 @@ def test_payload_pickle_is_refused_and_runs_nothing(pristine, base_out, tmp_path
     raw, out = tmp_path / "raw", tmp_path / "out"
     shutil.copytree(pristine["3dpw"], raw)
     shutil.copytree(base_out, out)
-    before = digest(out)
+    before = tree_bytes(out)
     marker = tmp_path / "payload-ran"
     (raw / PW).write_bytes(pickle.dumps({"jointPositions": [Payload(str(marker))]}, protocol=2))
     code, _, stderr, _ = run_inprocess(monkeypatch, capsys, "convert", "3dpw", raw, out, "--overwrite", "--quiet")
     assert code == 2 and stderr.startswith(f"error: {raw / PW}: ") and len(stderr.splitlines()) == 1
     assert "not allowed" in stderr and not marker.exists()
-    assert digest(out) == before
+    assert tree_bytes(out) == before
 
 
 @pytest.mark.parametrize("case_id", ["tp-x-1e300", "eth-frame-1e15"])
@@ -709,12 +686,12 @@ def test_real_subprocess_cli(case_id, pristine, base_out, tmp_path, cli):
     raw, out = tmp_path / "raw", tmp_path / "out"
     shutil.copytree(pristine[case.dataset], raw)
     shutil.copytree(base_out, out)
-    before = digest(out)
+    before = tree_bytes(out)
     path, where = case.mutate(raw)
     proc = cli("convert", case.dataset, raw, out, "--overwrite", "--quiet", check=False)
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.startswith(f"error: {path}:{where}: ") and proc.stderr.count("\n") == 1, proc.stderr
-    assert digest(out) == before
+    assert tree_bytes(out) == before
 
 
 # ---------------------------------------------------------------- the central check, for any converter

@@ -20,7 +20,7 @@ from unihumotion.errors import UnihumotionError
 from unihumotion.manifest import Manifest
 from unihumotion.validate import validate
 
-from .conftest import run_cli
+from .conftest import one_error_line, run_cli, tree_bytes
 
 TRACK = "tracks/trajnetpp/train/part-00000.parquet"
 WINDOW = "windows/trajnetpp/train/trajnetpp.parquet"
@@ -43,21 +43,10 @@ def out(pristine, tmp_path) -> Path:
     return dst
 
 
-def tree(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
-
-
 def edit_manifest(out: Path, fn) -> None:
     m = json.loads((out / "manifest.json").read_text())
     fn(m)
     (out / "manifest.json").write_text(json.dumps(m, indent=2))
-
-
-def one_error_line(proc) -> str:
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
-    assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
-    return lines[0]
 
 
 def _escaping_paths(outside: Path) -> list[str]:
@@ -123,10 +112,10 @@ def test_convert_overwrite_never_deletes_outside(pristine, out):
     victim = out.parent / "victim.txt"
     victim.write_text("keep me")
     edit_manifest(out, lambda m: m["shards"][0].update(path="../victim.txt"))
-    before = tree(out)
+    before = tree_bytes(out)
     line = one_error_line(run_cli("convert", "trajnetpp", raw, out, "--overwrite", check=False))
     assert "manifest.json" in line and "escapes OUT" in line
-    assert victim.read_text() == "keep me" and tree(out) == before
+    assert victim.read_text() == "keep me" and tree_bytes(out) == before
 
 
 def test_symlinks_inside_out_that_lead_outside_are_refused(out):
@@ -153,11 +142,11 @@ def test_symlinks_inside_out_that_lead_outside_are_refused(out):
 
 @pytest.mark.parametrize("name", ["../../..", "../../../../escaped", "a/b", ".x", "x y"])
 def test_windows_name_cannot_leave_windows(out, name):
-    before = tree(out.parent)
+    before = tree_bytes(out.parent)
     line = one_error_line(run_cli("windows", out, "--obs", "3.6", "--pred", "4.8", "--fps", "2.5", "--name", name,
                                   check=False))
     assert "invalid setting name" in line
-    after = tree(out.parent)
+    after = tree_bytes(out.parent)
     assert {k: v for k, v in after.items() if not k.endswith(".lock")} == before  # the lock file may appear
     with pytest.raises(UnihumotionError, match="invalid setting name"):
         rebuild_windows(out, [], custom={"name": name, "obs": 3.6, "pred": 4.8, "fps": 2.5})
@@ -184,11 +173,11 @@ def test_merge_of_a_split_named_to_escape_is_refused(out, tmp_path):
     shutil.copytree(out, other)
     edit_manifest(other, fn)
     merged = tmp_path / "merged"
-    before = tree(tmp_path)
+    before = tree_bytes(tmp_path)
     line = one_error_line(run_cli("merge", out, other, merged, check=False))
     assert str(other / "manifest.json") in line
     assert not merged.exists() or not any(merged.iterdir())
-    assert not list(tmp_path.rglob("x")) and {k: v for k, v in tree(tmp_path).items()
+    assert not list(tmp_path.rglob("x")) and {k: v for k, v in tree_bytes(tmp_path).items()
                                               if not k.endswith(".lock")} == before
     with pytest.raises(UnihumotionError, match="escapes OUT|invalid split name"):
         merge_outputs([out, other], tmp_path / "merged2")

@@ -20,6 +20,8 @@ from unihumotion.shards import TrackShardWriter, h5_group_name, read_dense_h5, r
 from unihumotion.tables import sequence_table
 from unihumotion.validate import validate
 
+from .conftest import synthesize_each, tree_bytes
+
 # small fixtures, long enough that every frame setting of every dataset has windows
 SYNTH: dict[str, dict] = {
     "trajnetpp": {"size": 1, "frames": 120, "agents": 6},
@@ -37,11 +39,10 @@ SYNTH: dict[str, dict] = {
 def outs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """Every dataset converted once into a Parquet OUT and once into an HDF5 OUT."""
     root = tmp_path_factory.mktemp("formats")
+    raws = synthesize_each(root / "raw", SYNTH, seed=2)
     for name in BUILTIN:
-        raw = root / "raw" / name
-        get_converter(name).synthesize(raw, seed=2, **SYNTH[name])
-        convert_dataset(name, raw, root / "pq")
-        convert_dataset(name, raw, root / "h5", fmt="hdf5")
+        convert_dataset(name, raws[name], root / "pq")
+        convert_dataset(name, raws[name], root / "h5", fmt="hdf5")
     return root / "pq", root / "h5"
 
 
@@ -169,12 +170,9 @@ def test_hdf5_with_slashes_is_byte_identical_across_runs_and_workers(tmp_path: P
     for out, workers in (("a", 1), ("b", 1), ("c", 2)):
         convert_dataset("h36m", raw, tmp_path / out, fmt="hdf5", workers=workers)
 
-    def tree(root: Path) -> dict[str, bytes]:
-        return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
-
-    a = tree(tmp_path / "a")
+    a = tree_bytes(tmp_path / "a")
     assert any(k.endswith(".h5") for k in a)
-    assert a == tree(tmp_path / "b") == tree(tmp_path / "c")
+    assert a == tree_bytes(tmp_path / "b") == tree_bytes(tmp_path / "c")
 
 
 def test_cli_convert_hdf5_then_read(tmp_path: Path, cli) -> None:

@@ -12,20 +12,17 @@ from __future__ import annotations
 
 import gzip
 import shutil
-import sys
-import warnings
 from pathlib import Path
 
 import pytest
 
 import unihumotion
 from converters.registry import get_converter
-from unihumotion.cli import main as cli_main
 from unihumotion.convert import convert_dataset
 from unihumotion.errors import FormatError
 from unihumotion.rawio import numbered_lines, raw_files, raw_name, raw_stem, raw_suffix, read_bytes, read_text
 
-from .conftest import real_sample
+from .conftest import real_sample, run_inprocess, synthesize_each, tree_bytes
 
 SYNTH = {  # small fixtures of every converter that reads text
     "trajnetpp": {"size": 2, "frames": 60, "agents": 4},
@@ -52,10 +49,7 @@ def text_files(raw: Path) -> list[Path]:
 
 @pytest.fixture(scope="module")
 def pristine(tmp_path_factory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("plain")
-    for name, kw in SYNTH.items():
-        get_converter(name).synthesize(root / name, seed=2, **kw)
-    return {name: root / name for name in SYNTH}
+    return synthesize_each(tmp_path_factory.mktemp("plain"), SYNTH, seed=2)
 
 
 def gzipped_copy(src: Path, dst: Path) -> Path:
@@ -65,26 +59,9 @@ def gzipped_copy(src: Path, dst: Path) -> Path:
     return dst
 
 
-def tree_bytes(out: Path) -> dict[str, bytes]:
-    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
-
-
-def run_inprocess(monkeypatch, capsys, *args: object) -> tuple[int, str]:
-    """``unihumotion ARGS`` through the real entry point in this process: (exit code, stderr)."""
-    monkeypatch.setattr(sys, "argv", ["unihumotion", *map(str, args)])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        try:
-            cli_main()
-            code = 0
-        except SystemExit as err:
-            code = err.code if isinstance(err.code, int) else 1
-    return code, capsys.readouterr().err
-
-
 def refused(monkeypatch, capsys, dataset: str, raw: Path, out: Path) -> str:
     """Convert and expect the one-line refusal; returns that line (without ``error: ``)."""
-    code, err = run_inprocess(monkeypatch, capsys, "convert", dataset, raw, out)
+    code, _, err, _ = run_inprocess(monkeypatch, capsys, "convert", dataset, raw, out)
     lines = err.strip().splitlines()
     assert code == 2, err
     assert len(lines) == 1 and lines[0].startswith("error: "), err

@@ -12,42 +12,12 @@ import torch
 
 import mtm
 import unihumotion
-from converters.registry import get_converter
 from mtm.checkpoint import load_checkpoint, save_atomic
-from mtm.config import load_config
 from mtm.predict import predict
-from mtm.synthetic import make_synthetic_out
-from mtm.train import train
-from unihumotion.convert import convert_dataset
 from unihumotion.errors import UnihumotionError
 
 torch.set_num_threads(1)
-
-
-def _train(data: Path, run: Path, setting: str, **model: object) -> Path:
-    cfg = load_config("tiny")
-    cfg.train.save_every, cfg.train.batch_size, cfg.train.setting = 0, 8, setting
-    for k, v in model.items():
-        setattr(cfg.model, k, v)
-    train(data, cfg, run, max_steps=2, progress=False, log=lambda *_: None)
-    return run / "last.pt"
-
-
-@pytest.fixture(scope="module")
-def trajnet(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """Synthetic Trajnet++ and a tiny model trained on it in the ego's heading frame."""
-    root = tmp_path_factory.mktemp("api_tp")
-    out = make_synthetic_out(root / "out", size=3, frames=120, agents=6)
-    return out, _train(out, root / "run", "trajnetpp", heading_frame=True)
-
-
-@pytest.fixture(scope="module")
-def jta(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """Synthetic JTA (every modality, pose included) and a tiny model trained on it, predicting pose."""
-    root = tmp_path_factory.mktemp("api_jta")
-    get_converter("jta").synthesize(root / "raw", seed=1, size=1, frames=240, people=3)
-    convert_dataset("jta", root / "raw", root / "out")
-    return root / "out", _train(root / "out", root / "run", "default")
+# trajnet_model, jta_model: (OUT, tiny checkpoint) fixtures of tests/conftest.py
 
 
 def _mtm_predict(ck: Path, out: Path, tmp: Path) -> dict[str, list]:
@@ -55,8 +25,9 @@ def _mtm_predict(ck: Path, out: Path, tmp: Path) -> dict[str, list]:
     return pq.read_table(tmp / "pred.parquet").to_pydict()
 
 
-def test_reader_batch_and_plain_arrays_equal_mtm_predict(trajnet: tuple[Path, Path], tmp_path: Path) -> None:
-    out, ck = trajnet
+def test_reader_batch_and_plain_arrays_equal_mtm_predict(trajnet_model: tuple[Path, Path],
+                                                         tmp_path: Path) -> None:
+    out, ck = trajnet_model
     want = _mtm_predict(ck, out, tmp_path)
     ws = unihumotion.open(out).windows("trajnetpp", "test", "trajnetpp")
     assert want["sequence"] == ws.index["sequence"].to_pylist()  # the same windows, in order
@@ -79,8 +50,9 @@ def test_reader_batch_and_plain_arrays_equal_mtm_predict(trajnet: tuple[Path, Pa
         assert q.best == want["best"][i] and q.fps == want["fps"][i]
 
 
-def test_pose_equals_mtm_predict_and_plain_arrays_with_pose(jta: tuple[Path, Path], tmp_path: Path) -> None:
-    out, ck = jta
+def test_pose_equals_mtm_predict_and_plain_arrays_with_pose(jta_model: tuple[Path, Path],
+                                                            tmp_path: Path) -> None:
+    out, ck = jta_model
     want = _mtm_predict(ck, out, tmp_path)
     ws = unihumotion.open(out).windows("jta", "test", "default")
     predictor = mtm.load(ck)
@@ -101,10 +73,10 @@ def test_pose_equals_mtm_predict_and_plain_arrays_with_pose(jta: tuple[Path, Pat
     assert predictor.predict(wb.data["traj"][0, :, :obs]).pose is None  # no observed pose, no predicted pose
 
 
-def test_world_coordinates_out_of_the_heading_frame(jta: tuple[Path, Path], tmp_path: Path) -> None:
+def test_world_coordinates_out_of_the_heading_frame(jta_model: tuple[Path, Path], tmp_path: Path) -> None:
     """With ``model.heading_frame`` the model sees a scene the same however it lies in the world, so turning and
     moving the input must turn and move every output: modes and pose."""
-    out, ck = jta
+    out, ck = jta_model
     state = load_checkpoint(ck)
     state["config"]["model"]["heading_frame"] = True
     save_atomic(state, tmp_path / "heading.pt")
@@ -124,8 +96,8 @@ def test_world_coordinates_out_of_the_heading_frame(jta: tuple[Path, Path], tmp_
     np.testing.assert_allclose(b.pose[..., 2], a.pose[..., 2], atol=1e-3)
 
 
-def test_bad_inputs_are_one_line(trajnet: tuple[Path, Path]) -> None:
-    _, ck = trajnet
+def test_bad_inputs_are_one_line(trajnet_model: tuple[Path, Path]) -> None:
+    _, ck = trajnet_model
     predictor = mtm.load(ck)
     obs = predictor.frame_settings["trajnetpp"]["obs_frames"]
     ok = np.zeros((3, obs, 2), np.float32)

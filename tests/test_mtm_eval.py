@@ -16,7 +16,7 @@ from mtm.cli import main
 from mtm.config import Config
 from mtm.data import prepare
 from mtm.metrics import LED_UNITS, MetricAccumulator, cluster_bootstrap, paired_comparison
-from mtm.synthetic import FakeWindowSet, make_synthetic_out
+from mtm.synthetic import FakeWindowSet
 
 
 def test_metrics_hand_computed() -> None:
@@ -63,14 +63,10 @@ def test_constant_velocity_is_exact_on_constant_velocity_motion() -> None:
     assert torch.allclose(out["pose"], torch.zeros_like(out["pose"]))  # zero velocity = last pose (displacement 0)
 
 
-@pytest.fixture(scope="module")
-def synth_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_synthetic_out(tmp_path_factory.mktemp("mtm_eval") / "out", size=3, frames=120, agents=6)
-
-
-def test_eval_cli_json_for_baseline(synth_out: Path, tmp_path: Path) -> None:
+def test_eval_cli_json_for_baseline(trajnet_out: Path, tmp_path: Path) -> None:
     res = tmp_path / "cv.json"
-    r = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(synth_out), "--split", "test", "-o", str(res)])
+    r = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(trajnet_out), "--split", "test", "-o",
+                                  str(res)])
     assert r.exit_code == 0, r.output
     obj = json.loads(res.read_text())
     for key in ("ade", "fde", "min_ade", "min_fde", "k", "samples", "dataset", "split", "setting", "per_horizon"):
@@ -79,7 +75,7 @@ def test_eval_cli_json_for_baseline(synth_out: Path, tmp_path: Path) -> None:
     assert obj["dataset"] == "trajnetpp" and obj["split"] == "test" and obj["setting"] == "trajnetpp"
     assert math.isfinite(obj["ade"]) and obj["fde"] >= 0
     # constant velocity against itself: every paired difference is zero, and so is its interval
-    r = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(synth_out), "--split", "test", "--paired-cv",
+    r = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(trajnet_out), "--split", "test", "--paired-cv",
                                   "-o", str(res)])
     assert r.exit_code == 0, r.output
     vs = json.loads(res.read_text())["vs_cv"]
@@ -100,14 +96,15 @@ def test_paired_comparison_bootstraps_over_clusters() -> None:
     assert lo == hi == 0
 
 
-def test_cli_user_errors_are_one_line(synth_out: Path, tmp_path: Path) -> None:
-    r = CliRunner().invoke(main, ["eval", "--data", str(synth_out)])
+def test_cli_user_errors_are_one_line(trajnet_out: Path, tmp_path: Path) -> None:
+    r = CliRunner().invoke(main, ["eval", "--data", str(trajnet_out)])
     assert r.exit_code != 0 and "Traceback" not in r.output
-    r = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(synth_out), "--datasets", "nope"])
+    r = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(trajnet_out), "--datasets", "nope"])
     assert r.exit_code != 0 and len(r.output.strip().splitlines()) == 1 and "nope" in r.output
     bad = tmp_path / "bad.toml"
     bad.write_text("[model]\nd_model = 30\nn_heads = 4\n")
-    r = CliRunner().invoke(main, ["train", "--data", str(synth_out), "--config", str(bad), "--out", str(tmp_path / "r")])
+    r = CliRunner().invoke(main, ["train", "--data", str(trajnet_out), "--config", str(bad), "--out",
+                                  str(tmp_path / "r")])
     assert r.exit_code != 0 and "n_heads" in r.output and len(r.output.strip().splitlines()) == 1
 
 

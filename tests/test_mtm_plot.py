@@ -13,12 +13,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from converters.registry import get_converter
 from mtm.cli import main
-from mtm.config import load_config
-from mtm.synthetic import make_synthetic_out
-from mtm.train import train
-from unihumotion.convert import convert_dataset
 from unihumotion.schema import get_schema
 
 pytest.importorskip("matplotlib")
@@ -26,42 +21,19 @@ from PIL import Image  # noqa: E402  (pillow comes with matplotlib)
 
 from mtm.plot import collect, figure, plot_windows  # noqa: E402
 
+from .conftest import one_error_line  # noqa: E402
+
 torch.set_num_threads(1)
-
-
-def _train(data: Path, run: Path, setting: str, **model: object) -> Path:
-    cfg = load_config("tiny")
-    cfg.train.save_every, cfg.train.batch_size, cfg.train.setting = 0, 8, setting
-    for k, v in model.items():
-        setattr(cfg.model, k, v)
-    train(data, cfg, run, max_steps=2, progress=False, log=lambda *_: None)
-    return run / "last.pt"
-
-
-@pytest.fixture(scope="module")
-def trajnet(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """Synthetic Trajnet++ and a tiny model (6 modes) predicting in the ego's heading frame."""
-    root = tmp_path_factory.mktemp("plot_tp")
-    out = make_synthetic_out(root / "out", size=3, frames=120, agents=6)
-    return out, _train(out, root / "run", "trajnetpp", heading_frame=True)
-
-
-@pytest.fixture(scope="module")
-def jta(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """Synthetic JTA (3D pose) and a tiny model predicting pose."""
-    root = tmp_path_factory.mktemp("plot_jta")
-    get_converter("jta").synthesize(root / "raw", seed=1, size=1, frames=240, people=3)
-    convert_dataset("jta", root / "raw", root / "out")
-    return root / "out", _train(root / "out", root / "run", "default")
+# trajnet_model (6 modes, heading frame), jta_model (3D pose): (OUT, tiny checkpoint) fixtures of tests/conftest.py
 
 
 def _labels(ax) -> list[str]:
     return [t.get_text() for t in ax.get_legend().get_texts()]
 
 
-def test_every_mode_a_labelled_line_in_world_coordinates_with_baseline(trajnet: tuple[Path, Path],
+def test_every_mode_a_labelled_line_in_world_coordinates_with_baseline(trajnet_model: tuple[Path, Path],
                                                                        tmp_path: Path) -> None:
-    out, ck = trajnet
+    out, ck = trajnet_model
     w = 5
     groups = collect(out, checkpoint=ck, windows=[w], baselines=["cv"])
     v = groups[0][0]
@@ -96,15 +68,14 @@ def test_every_mode_a_labelled_line_in_world_coordinates_with_baseline(trajnet: 
     assert f"from t = {v.start_frame / 2.5:.1f} s" in title
 
 
-def test_without_checkpoint_the_baseline_is_drawn_and_labelled(trajnet: tuple[Path, Path]) -> None:
-    out, _ = trajnet
-    ax = figure(collect(out, windows=[0])).axes[0]
+def test_without_checkpoint_the_baseline_is_drawn_and_labelled(trajnet_out: Path) -> None:
+    ax = figure(collect(trajnet_out, windows=[0])).axes[0]
     assert "constant velocity (baseline)" in _labels(ax)
     assert not any(lb.startswith("mode ") for lb in _labels(ax))  # a baseline is never shown as a model's mode
 
 
-def test_pose_and_track_in_one_3d_frame_with_the_schemas_bones(jta: tuple[Path, Path]) -> None:
-    out, ck = jta
+def test_pose_and_track_in_one_3d_frame_with_the_schemas_bones(jta_model: tuple[Path, Path]) -> None:
+    out, ck = jta_model
     groups = collect(out, checkpoint=ck, windows=[3])
     v = groups[0][0]
     assert v.has_pose and v.pred_pose is not None
@@ -126,8 +97,8 @@ def test_pose_and_track_in_one_3d_frame_with_the_schemas_bones(jta: tuple[Path, 
     np.testing.assert_allclose(pose[0, :2], v.traj[0, v.obs_frames - 1], atol=1e-4)  # the pelvis stands on its track
 
 
-def test_scene_draws_every_agent_with_its_own_window_as_ego(trajnet: tuple[Path, Path]) -> None:
-    out, ck = trajnet
+def test_scene_draws_every_agent_with_its_own_window_as_ego(trajnet_model: tuple[Path, Path]) -> None:
+    out, ck = trajnet_model
     import unihumotion
 
     idx = unihumotion.open(out).windows("trajnetpp", "test", "trajnetpp").index.to_pandas()
@@ -146,8 +117,8 @@ def test_scene_draws_every_agent_with_its_own_window_as_ego(trajnet: tuple[Path,
     assert len(modes) >= len(want) * (6 + 1)
 
 
-def test_dpi_changes_the_pixel_size(trajnet: tuple[Path, Path], tmp_path: Path) -> None:
-    out, ck = trajnet
+def test_dpi_changes_the_pixel_size(trajnet_model: tuple[Path, Path], tmp_path: Path) -> None:
+    out, ck = trajnet_model
     sizes = []
     for dpi in (20, 40):
         path = tmp_path / f"fig{dpi}.png"
@@ -157,8 +128,8 @@ def test_dpi_changes_the_pixel_size(trajnet: tuple[Path, Path], tmp_path: Path) 
     assert not list(tmp_path.glob(".*"))  # written through a temporary file, none left
 
 
-def test_gif_has_one_frame_per_window_frame(trajnet: tuple[Path, Path], tmp_path: Path) -> None:
-    out, ck = trajnet
+def test_gif_has_one_frame_per_window_frame(trajnet_model: tuple[Path, Path], tmp_path: Path) -> None:
+    out, ck = trajnet_model
     gif = tmp_path / "w.gif"
     r = CliRunner().invoke(main, ["plot", "--checkpoint", str(ck), "--data", str(out), "--window", "2", "--scene",
                                   "--baseline", "cv", "--gif", str(gif), "--dpi", "20"])
@@ -169,17 +140,15 @@ def test_gif_has_one_frame_per_window_frame(trajnet: tuple[Path, Path], tmp_path
     assert not list(tmp_path.glob(".*"))
 
 
-def test_cli_errors_are_one_line(trajnet: tuple[Path, Path], tmp_path: Path) -> None:
-    out, ck = trajnet
+def test_cli_errors_are_one_line(trajnet_model: tuple[Path, Path], tmp_path: Path) -> None:
+    out, ck = trajnet_model
     base = ["plot", "--checkpoint", str(ck), "--data", str(out)]
     cases = [([], "--out FILE"), (["--window", "0,1", "--gif", str(tmp_path / "a.gif")], "--gif animates one window"),
              (["--gif", str(tmp_path / "a.png")], ".gif file"), (["--window", "99999", "--out", str(tmp_path / "a.png")],
                                                                  "out of range")]
     for extra, words in cases:
-        r = CliRunner().invoke(main, base + extra)
-        assert r.exit_code == 2, r.output
-        lines = r.output.strip().splitlines()
-        assert len(lines) == 1 and lines[0].startswith("error: ") and words in lines[0], r.output
+        line = one_error_line(CliRunner().invoke(main, base + extra))
+        assert words in line, line
     r = CliRunner().invoke(main, base + ["--dpi", "5", "--out", str(tmp_path / "a.png")])
     assert r.exit_code == 2 and "--dpi" in r.output
     assert not list(tmp_path.iterdir())

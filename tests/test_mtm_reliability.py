@@ -33,10 +33,11 @@ from mtm.config import Config, ConfigError, TrainConfig, load_config
 from mtm.data import prepare
 from mtm.losses import compute_loss
 from mtm.model import MultiTransmotion
-from mtm.synthetic import make_synthetic_out
 from unihumotion.errors import UnihumotionError
 from unihumotion.reader import WindowBatch
 from unihumotion.schema import get_schema
+
+from .conftest import one_error_line
 
 torch.set_num_threads(1)
 MTM = Path(__file__).resolve().parents[1] / "mtm"
@@ -44,14 +45,6 @@ MTM = Path(__file__).resolve().parents[1] / "mtm"
 
 def _invoke(*args: object):
     return CliRunner().invoke(main, [str(a) for a in args])
-
-
-def _one_line_error(r, code: int = 2) -> str:
-    """The result is exit ``code`` with exactly one line of output, 'error: ...', and no traceback."""
-    lines = r.output.strip().splitlines()
-    assert r.exit_code == code and len(lines) == 1 and lines[0].startswith("error: "), r.output
-    assert "Traceback" not in r.output
-    return lines[0]
 
 
 def _tiny() -> Config:
@@ -63,11 +56,6 @@ def _tiny() -> Config:
 def _ck(cfg: Config, model: MultiTransmotion | None = None, **extra: object) -> dict:
     model = model or MultiTransmotion(cfg.model)
     return {"model": model.state_dict(), "config": cfg.to_dict(), "schema_version": get_schema().version, **extra}
-
-
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_synthetic_out(tmp_path_factory.mktemp("mtm_rel") / "out", size=3, frames=120, agents=6)
 
 
 # ------------------------------------------------------------------------------------------ payload checkpoints
@@ -107,7 +95,7 @@ def test_payload_checkpoints_are_refused_and_run_nothing(tmp_path: Path, command
         args = {"eval --checkpoint": ["eval", "--checkpoint", path, "--data", data],
                 "train --init": ["train", "--data", data, "--config", "tiny", "--init", path, "--out", run / "r"],
                 "train --resume": ["train", "--data", data, "--config", "tiny", "--resume", "--out", run]}[command]
-        line = _one_line_error(_invoke(*args))
+        line = one_error_line(_invoke(*args))
         assert str(path) in line, (kind, line)
         assert ("refused" in line) if "footer" in kind else ("no mtm checksum footer" in line), (kind, line)
         assert not marker.exists(), kind
@@ -146,7 +134,7 @@ def test_flipped_byte_truncation_and_old_checkpoints_are_refused(tmp_path: Path)
     with pytest.raises(ConfigError, match="retrain"):
         load_checkpoint(old)
     r = _invoke("eval", "--checkpoint", tmp_path / f"flip{len(data) // 2}.pt", "--data", tmp_path)
-    assert "checksum mismatch" in _one_line_error(r)
+    assert "checksum mismatch" in one_error_line(r)
 
 
 def test_rng_state_round_trips_exactly_through_a_checkpoint(tmp_path: Path) -> None:
@@ -184,13 +172,13 @@ def test_a_full_disk_while_saving_keeps_the_old_checkpoint(tmp_path: Path, monke
 
 
 # ------------------------------------------------------------------------------------------ shapes
-def test_shape_mismatches_are_one_line_naming_the_tensor(tmp_path: Path, synth: Path) -> None:
+def test_shape_mismatches_are_one_line_naming_the_tensor(tmp_path: Path, trajnet_out: Path) -> None:
     cfg = _tiny()
     small = load_config("tiny")
     small.model.d_model, small.model.d_ff = 16, 32
     lying = tmp_path / "lying.pt"  # config says d_model 32, weights are d_model 16
     save_atomic(_ck(cfg, MultiTransmotion(small.model)), lying)
-    line = _one_line_error(_invoke("eval", "--checkpoint", lying, "--data", synth))
+    line = one_error_line(_invoke("eval", "--checkpoint", lying, "--data", trajnet_out))
     assert str(lying) in line and re.search(r"tensor \S+ has shape \(\d+(, \d+)*\) in the checkpoint but \(", line)
     assert "(16" in line and "32" in line
     # --init: other output heads load the rest (test_mtm_train); another backbone shape is refused
@@ -198,7 +186,8 @@ def test_shape_mismatches_are_one_line_naming_the_tensor(tmp_path: Path, synth: 
     save_atomic(_ck(small), other)
     big = tmp_path / "big.toml"
     big.write_text("[model]\nd_model = 48\nn_heads = 2\nd_ff = 24\ncmt_layers = 1\nsocial_layers = 1\nk_modes = 5\n")
-    line = _one_line_error(_invoke("train", "--data", synth, "--config", big, "--init", other, "--out", tmp_path / "r"))
+    line = one_error_line(_invoke("train", "--data", trajnet_out, "--config", big, "--init", other, "--out",
+                                  tmp_path / "r"))
     assert str(other) in line and "tensor tokenizer.weight has shape (16, " in line and "(48, " in line
     assert not (tmp_path / "r").exists()
     # --resume is strict
@@ -207,7 +196,7 @@ def test_shape_mismatches_are_one_line_naming_the_tensor(tmp_path: Path, synth: 
     ck = _ck(cfg, MultiTransmotion(small.model), optimizer={}, step=1, epoch=0, pos=1, best_val=1.0, total_steps=3,
              rng=rng_state(), datasets=[], setting="")
     save_atomic(ck, run / "last.pt")
-    line = _one_line_error(_invoke("train", "--data", synth, "--resume", "--out", run))
+    line = one_error_line(_invoke("train", "--data", trajnet_out, "--resume", "--out", run))
     assert str(run / "last.pt") in line and "in the checkpoint but" in line
 
 
@@ -262,7 +251,7 @@ def test_bad_config_is_one_line_naming_file_and_key_before_any_data(tmp_path: Pa
     cfg.write_text(text)
     data = tmp_path / "data"  # an empty folder: had the data been read first, the error would be about it
     data.mkdir()
-    line = _one_line_error(_invoke("train", "--data", data, "--config", cfg, "--out", tmp_path / "run"))
+    line = one_error_line(_invoke("train", "--data", data, "--config", cfg, "--out", tmp_path / "run"))
     assert str(cfg) in line and key in line, line
     assert not (tmp_path / "run").exists()
 
@@ -286,8 +275,9 @@ def test_config_types_checked_in_the_python_api_too(tmp_path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------------------ the error handler
-def test_errors_keep_their_quotes_and_bugs_show_a_traceback(synth: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    line = _one_line_error(_invoke("eval", "--model", "cv", "--data", synth, "--setting", "eth_ucy"))
+def test_errors_keep_their_quotes_and_bugs_show_a_traceback(trajnet_out: Path,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    line = one_error_line(_invoke("eval", "--model", "cv", "--data", trajnet_out, "--setting", "eth_ucy"))
     assert line.endswith("unknown frame setting 'eth_ucy'; valid: trajnetpp"), line
     import mtm.config
 
@@ -295,63 +285,63 @@ def test_errors_keep_their_quotes_and_bugs_show_a_traceback(synth: Path, monkeyp
         raise KeyError("model")  # a bug, not a user error
 
     monkeypatch.setattr(mtm.config, "load_config", broken)
-    r = _invoke("eval", "--model", "cv", "--data", synth)
+    r = _invoke("eval", "--model", "cv", "--data", trajnet_out)
     assert r.exit_code == 1 and "Traceback" in r.output and "KeyError: 'model'" in r.output
     assert r.output.strip().splitlines()[-1] == BUG_LINE
 
 
-def test_bad_cli_values_are_usage_errors_naming_the_option(synth: Path) -> None:
+def test_bad_cli_values_are_usage_errors_naming_the_option(trajnet_out: Path) -> None:
     for args in (["--mpjpe-ms", "160,abc"], ["--inputs", "traj,smell"], ["--batch-size", "0"],
                  ["--pose-keep-ratio", "0"], ["--max-batches", "-1"]):
-        r = _invoke("eval", "--model", "cv", "--data", synth, *args)
+        r = _invoke("eval", "--model", "cv", "--data", trajnet_out, *args)
         assert r.exit_code == 2 and "Traceback" not in r.output, (args, r.output)
         assert re.search(f"Invalid value for '?{args[0]}'?:", r.output), (args, r.output)
-    line = _one_line_error(_invoke("eval", "--model", "cv", "--data", synth, "--datasets", "../x"))
+    line = one_error_line(_invoke("eval", "--model", "cv", "--data", trajnet_out, "--datasets", "../x"))
     assert line.startswith("error: invalid dataset '../x'")  # one line naming it, before any data is read
 
 
-def test_unwritable_outputs_are_one_line_naming_the_path(synth: Path, tmp_path: Path) -> None:
+def test_unwritable_outputs_are_one_line_naming_the_path(trajnet_out: Path, tmp_path: Path) -> None:
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder\n")
     target = blocker / "res.json"
-    line = _one_line_error(_invoke("eval", "--model", "cv", "--data", synth, "-o", target))
+    line = one_error_line(_invoke("eval", "--model", "cv", "--data", trajnet_out, "-o", target))
     assert str(target) in line and "cannot write" in line
-    line = _one_line_error(_invoke("train", "--data", synth, "--config", "tiny", "--max-steps", "1",
+    line = one_error_line(_invoke("train", "--data", trajnet_out, "--config", "tiny", "--max-steps", "1",
                                    "--out", blocker / "run", "--no-progress"))
     assert str(blocker / "run") in line and "cannot write" in line
     assert blocker.read_text() == "not a folder\n"
 
 
-def test_json_result_is_written_atomically(synth: Path, tmp_path: Path) -> None:
+def test_json_result_is_written_atomically(trajnet_out: Path, tmp_path: Path) -> None:
     res = tmp_path / "res.json"
     res.write_text("old\n")
-    r = _invoke("eval", "--model", "cv", "--data", synth, "-o", res, "--datasets", "nope")
+    r = _invoke("eval", "--model", "cv", "--data", trajnet_out, "-o", res, "--datasets", "nope")
     assert r.exit_code == 2 and res.read_text() == "old\n"  # a failed run leaves the old result
-    r = _invoke("eval", "--model", "cv", "--data", synth, "-o", res)
+    r = _invoke("eval", "--model", "cv", "--data", trajnet_out, "-o", res)
     assert r.exit_code == 0 and res.read_text().startswith("{") and sorted(p.name for p in tmp_path.iterdir()) == ["res.json"]
 
 
 # ------------------------------------------------------------------------------------------ verified reads
-def test_eval_verifies_shards_by_default_and_no_verify_skips(synth: Path, tmp_path: Path,
+def test_eval_verifies_shards_by_default_and_no_verify_skips(trajnet_out: Path, tmp_path: Path,
                                                              monkeypatch: pytest.MonkeyPatch) -> None:
     import shutil
 
     import unihumotion
 
     out = tmp_path / "out"
-    shutil.copytree(synth, out)
+    shutil.copytree(trajnet_out, out)
     shard = next((out / "tracks").rglob("test/*.parquet"))
     data = bytearray(shard.read_bytes())
     data[8] ^= 0xFF  # inside the first column chunk: same size, same footer; only the sha256 sees it
     shard.write_bytes(bytes(data))
-    line = _one_line_error(_invoke("eval", "--model", "cv", "--data", out))
+    line = one_error_line(_invoke("eval", "--model", "cv", "--data", out))
     assert "sha256 mismatch" in line and str(shard) in line
     seen = []
     real = unihumotion.open
     monkeypatch.setattr(unihumotion, "open", lambda p, verify=False: seen.append(verify) or real(p, verify=verify))
     r = _invoke("eval", "--model", "cv", "--data", out, "--no-verify")
     assert "sha256" not in r.output  # whatever the damaged bytes do to the read, no checksum was computed
-    assert _invoke("eval", "--model", "cv", "--data", synth).exit_code == 0
+    assert _invoke("eval", "--model", "cv", "--data", trajnet_out).exit_code == 0
     assert seen == [False, True]
 
 

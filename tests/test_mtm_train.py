@@ -8,7 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 import torch
 from click.testing import CliRunner
 
@@ -17,15 +16,9 @@ from mtm.cli import main
 from mtm.config import load_config
 from mtm.data import load_batch, open_sources
 from mtm.model import MultiTransmotion
-from mtm.synthetic import make_synthetic_out
 from mtm.train import train
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_synthetic_out(tmp_path_factory.mktemp("mtm_train") / "out", size=3, frames=120, agents=6)
 
 
 def _cfg():
@@ -36,15 +29,15 @@ def _cfg():
     return cfg
 
 
-def test_checkpoint_round_trip(out: Path, tmp_path: Path) -> None:
+def test_checkpoint_round_trip(trajnet_out: Path, tmp_path: Path) -> None:
     cfg = _cfg()
-    train(out, cfg, tmp_path / "run", max_steps=3, progress=False, log=lambda *_: None)
+    train(trajnet_out, cfg, tmp_path / "run", max_steps=3, progress=False, log=lambda *_: None)
     ck = load_checkpoint(tmp_path / "run" / "last.pt")
     assert ck["schema_version"].startswith("1.") and ck["config"]["model"]["d_model"] == 32
     assert ck["frame_settings"]["trajnetpp"]["obs_frames"] == 9 and ck["step"] == 3
     model, cfg2 = model_from_checkpoint(ck)
     assert cfg2.to_dict() == cfg.to_dict()
-    src = open_sources(out, "test", setting="trajnetpp")[0]
+    src = open_sources(trajnet_out, "test", setting="trajnetpp")[0]
     b = load_batch(src, list(range(4)), cfg, train=False)
     model.eval()
     again, _ = model_from_checkpoint(load_checkpoint(tmp_path / "run" / "best.pt"))
@@ -60,14 +53,14 @@ def test_checkpoint_round_trip(out: Path, tmp_path: Path) -> None:
     assert torch.equal(other.tokenizer.weight, model.tokenizer.weight)
 
 
-def test_resume_gives_the_same_weights(out: Path, tmp_path: Path) -> None:
+def test_resume_gives_the_same_weights(trajnet_out: Path, tmp_path: Path) -> None:
     cfg = _cfg()
     cfg.mask.enabled = True  # masks are random: resume must replay them
     quiet = {"progress": False, "log": lambda *_: None}
-    train(out, cfg, tmp_path / "a", max_steps=12, **quiet)
-    r = train(out, cfg, tmp_path / "b", max_steps=12, stop_after=10, **quiet)  # killed after step 10 ...
+    train(trajnet_out, cfg, tmp_path / "a", max_steps=12, **quiet)
+    r = train(trajnet_out, cfg, tmp_path / "b", max_steps=12, stop_after=10, **quiet)  # killed after step 10 ...
     assert r["stopped"]
-    train(out, cfg, tmp_path / "b", max_steps=12, resume=True, **quiet)  # ... and resumed
+    train(trajnet_out, cfg, tmp_path / "b", max_steps=12, resume=True, **quiet)  # ... and resumed
     a, b = load_checkpoint(tmp_path / "a" / "last.pt"), load_checkpoint(tmp_path / "b" / "last.pt")
     assert a["step"] == b["step"] == 12
     for k in a["model"]:
@@ -79,42 +72,43 @@ def test_resume_gives_the_same_weights(out: Path, tmp_path: Path) -> None:
     assert any("val_score" in r for r in la)  # the run crossed an epoch: validation ran
 
 
-def test_cli_train_then_eval(out: Path, tmp_path: Path) -> None:
-    run = tmp_path / "cli"
-    r = CliRunner().invoke(main, ["train", "--data", str(out), "--config", "tiny", "--max-steps", "6", "--out", str(run),
+def test_cli_train_then_eval(trajnet_out: Path, tmp_path: Path) -> None:
+    run, data = tmp_path / "cli", str(trajnet_out)
+    r = CliRunner().invoke(main, ["train", "--data", data, "--config", "tiny", "--max-steps", "6", "--out", str(run),
                                   "--no-progress"])
     assert r.exit_code == 0, r.output
     res = tmp_path / "e.json"
-    r = CliRunner().invoke(main, ["eval", "--checkpoint", str(run / "best.pt"), "--data", str(out), "-o", str(res)])
+    r = CliRunner().invoke(main, ["eval", "--checkpoint", str(run / "best.pt"), "--data", data, "-o", str(res)])
     assert r.exit_code == 0, r.output
     obj = json.loads(res.read_text())
     assert obj["k"] == 6 and obj["samples"] > 0 and obj["min_ade"] <= obj["ade"] + 1e-9
     pred = tmp_path / "p.parquet"
-    r = CliRunner().invoke(main, ["predict", "--checkpoint", str(run / "best.pt"), "--data", str(out), "--out", str(pred)])
+    r = CliRunner().invoke(main, ["predict", "--checkpoint", str(run / "best.pt"), "--data", data, "--out", str(pred)])
     assert r.exit_code == 0, r.output
     import pyarrow.parquet as pq
 
     t = pq.read_table(pred)
     assert t.num_rows == obj["samples"] and {"sequence", "ego", "start_frame", "traj", "scores"} <= set(t.column_names)
     # the Trajnet++ scene records only: eval per type, predictions with their scene ids
-    r = CliRunner().invoke(main, ["eval", "--checkpoint", str(run / "best.pt"), "--data", str(out), "--scenes",
+    r = CliRunner().invoke(main, ["eval", "--checkpoint", str(run / "best.pt"), "--data", data, "--scenes",
                                   "-o", str(res)])
     assert r.exit_code == 0, r.output
     sc = json.loads(res.read_text())
     assert sc["windows"] == "scenes" and 0 < sc["samples"] < obj["samples"]
     assert sum(v["samples"] for v in sc["by_tag"].values()) == sc["samples"]
-    r = CliRunner().invoke(main, ["predict", "--checkpoint", str(run / "best.pt"), "--data", str(out), "--scenes",
+    r = CliRunner().invoke(main, ["predict", "--checkpoint", str(run / "best.pt"), "--data", data, "--scenes",
                                   "--out", str(pred)])
     assert r.exit_code == 0, r.output
     t = pq.read_table(pred)
     assert t.num_rows == sc["samples"] and t.column_names.index("scene_id") == t.column_names.index("start_frame") + 1
 
 
-def test_torchrun_two_processes_on_cpu(out: Path, tmp_path: Path) -> None:
+def test_torchrun_two_processes_on_cpu(trajnet_out: Path, tmp_path: Path) -> None:
     run = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "mtm.cli",
-           "train", "--data", str(out), "--config", "tiny", "--max-steps", "3", "--out", str(run), "--no-progress"]
+           "train", "--data", str(trajnet_out), "--config", "tiny", "--max-steps", "3", "--out", str(run),
+           "--no-progress"]
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=150)
     assert p.returncode == 0, p.stderr[-3000:]
     ck = load_checkpoint(run / "last.pt")

@@ -18,6 +18,8 @@ from mtm.navigate.predictors import make_predictor, positions_at, resample_histo
 from mtm.navigate.scenario import ROBOT_GOAL, ROBOT_START, Episode, Scenario
 from unihumotion.errors import UnihumotionError
 
+from .conftest import one_error_line
+
 
 def _has_jupedsim() -> bool:
     try:
@@ -30,13 +32,6 @@ def _has_jupedsim() -> bool:
 needs_jupedsim = pytest.mark.skipif(
     not _has_jupedsim(),
     reason="jupedsim not installed (pip install 'unihumotion[nav]'): the crowd simulator is needed")
-
-
-def _one_line_error(r) -> str:
-    assert r.exit_code == 2, r.output
-    lines = [ln for ln in r.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in r.output, r.output
-    return lines[0]
 
 
 # ------------------------------------------------------------------------------------------ collision geometry
@@ -204,7 +199,7 @@ def test_simulated_tree_round_trips_through_the_converter(tmp_path: Path, cli) -
     # a second simulate into the same folder is refused, and leaves it as it was
     before = sorted(p.name for p in raw.rglob("*"))
     r = CliRunner().invoke(main, ["navigate", "simulate", "--episodes", "2", "--out", str(raw)])
-    assert "not an empty folder" in _one_line_error(r)
+    assert "not an empty folder" in one_error_line(r)
     assert sorted(p.name for p in raw.rglob("*")) == before
 
 
@@ -283,10 +278,10 @@ def test_gif_shows_humans_robot_goal_and_predictions(tmp_path: Path) -> None:
 
 def test_cli_user_errors_are_one_line(tmp_path: Path) -> None:
     r = CliRunner().invoke(main, ["navigate", "run", "--predictor", "mtm", "--episodes", "1"])
-    assert "--checkpoint" in _one_line_error(r)
+    assert "--checkpoint" in one_error_line(r)
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
     r = CliRunner().invoke(main, ["navigate", "run", "--predictor", "mtm", "--checkpoint", str(bad), "--episodes", "1"])
-    assert "bad.pt" in _one_line_error(r)
+    assert "bad.pt" in one_error_line(r)
     r = CliRunner().invoke(main, ["navigate", "run", "--humans", "4"])
     assert r.exit_code == 2 and "Traceback" not in r.output

@@ -22,7 +22,7 @@ from unihumotion.errors import UnihumotionError
 from unihumotion.locking import lock_output, lock_path
 from unihumotion.validate import validate
 
-from .conftest import REPO, run_cli
+from .conftest import REPO, run_cli, tree_bytes
 
 
 def synth(tmp_path: Path, name: str, size: int = 1) -> Path:
@@ -31,10 +31,6 @@ def synth(tmp_path: Path, name: str, size: int = 1) -> Path:
     if not raw.exists():
         get_converter(name).synthesize(raw, seed=3, size=size, frames=120, agents=6)
     return raw
-
-
-def tree_bytes(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 def files_of(tree: dict[str, bytes], dataset: str) -> dict[str, bytes]:

@@ -17,9 +17,7 @@ from torch.utils.data import DataLoader
 
 import unihumotion
 import unihumotion.reader as reader
-from converters.registry import get_converter
 from mtm.synthetic import make_synthetic_out
-from unihumotion.convert import convert_dataset
 from unihumotion.errors import UnihumotionError
 from unihumotion.reader import ego_transform, from_frame, to_frame
 from unihumotion.torch import WindowDataset, collate
@@ -28,25 +26,15 @@ REPO = Path(__file__).resolve().parents[1]
 POSE_FREE = ("bbox3d", "bbox2d", "pose3d", "pose2d")
 
 
-@pytest.fixture(scope="module")
-def tp_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_synthetic_out(tmp_path_factory.mktemp("torch_tp") / "out", size=3, frames=120, agents=6)
+# trajnet_out, jta_out: the synthetic OUTs of tests/conftest.py (read-only)
 
 
-@pytest.fixture(scope="module")
-def jta_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("torch_jta")
-    get_converter("jta").synthesize(root / "raw", seed=1, size=1, frames=240, people=3)
-    convert_dataset("jta", root / "raw", root / "out")
-    return root / "out"
-
-
-def test_trajnetpp_batch_holds_only_present_modalities(tp_out: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_trajnetpp_batch_holds_only_present_modalities(trajnet_out: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     asked: list[list[str] | None] = []
     real = reader.read_track_shard
     monkeypatch.setattr(reader, "read_track_shard", lambda path, columns=None: asked.append(columns) or
                         real(path, columns))
-    ws = unihumotion.open(tp_out).windows("trajnetpp", "train", "trajnetpp")
+    ws = unihumotion.open(trajnet_out).windows("trajnetpp", "train", "trajnetpp")
     assert ws.modalities == ["traj"]
     b = ws.batch(range(min(64, len(ws))))  # every model modality asked for, by default
     assert set(b.data) == set(b.present) == {"traj"}
@@ -89,8 +77,8 @@ def test_ego_frame_centres_turns_and_round_trips(jta_out: Path) -> None:
         e.to_ego()
 
 
-def test_dataloader_with_two_workers_and_shuffle(tp_out: Path) -> None:
-    data = WindowDataset(tp_out, "trajnetpp", "train", "trajnetpp", neighbours=3, frame="ego")
+def test_dataloader_with_two_workers_and_shuffle(trajnet_out: Path) -> None:
+    data = WindowDataset(trajnet_out, "trajnetpp", "train", "trajnetpp", neighbours=3, frame="ego")
     assert data.modalities == ["traj"] and len(data) > 40
     torch.manual_seed(0)
     loader = DataLoader(data, batch_size=16, shuffle=True, num_workers=2, collate_fn=collate)
@@ -130,8 +118,8 @@ def test_items_agree_with_the_reader_and_pickle_without_cache(jta_out: Path) -> 
     np.testing.assert_array_equal(again[5]["pose3d"].numpy(), item["pose3d"].numpy())
 
 
-def test_absent_asked_modalities_are_listed(tp_out: Path) -> None:
-    data = WindowDataset(tp_out, "trajnetpp", "test", "trajnetpp", modalities=["traj", "pose3d"])
+def test_absent_asked_modalities_are_listed(trajnet_out: Path) -> None:
+    data = WindowDataset(trajnet_out, "trajnetpp", "test", "trajnetpp", modalities=["traj", "pose3d"])
     assert data.modalities == ["traj"] and data.absent == ["pose3d"]
     b = collate([data[0], data[1]])
     assert "pose3d" not in b and set(b["present"]) == {"traj"}
@@ -154,8 +142,8 @@ def test_verify_is_passed_to_open(tmp_path: Path) -> None:
 @pytest.mark.parametrize("kwargs, words", [({"frame": "camera"}, "world, ego"), ({"neighbours": -1}, "neighbours"),
                                            ({"modalities": ["depth"]}, "known: traj"),
                                            ({"setting": "nope"}, "have: trajnetpp")])
-def test_bad_arguments_are_one_line(tp_out: Path, kwargs: dict, words: str) -> None:
-    args = {"out": tp_out, "dataset": "trajnetpp", "split": "train", "setting": "trajnetpp", **kwargs}
+def test_bad_arguments_are_one_line(trajnet_out: Path, kwargs: dict, words: str) -> None:
+    args = {"out": trajnet_out, "dataset": "trajnetpp", "split": "train", "setting": "trajnetpp", **kwargs}
     with pytest.raises(UnihumotionError, match=words) as err:
         WindowDataset(**args)
     assert "\n" not in str(err.value)
@@ -169,11 +157,11 @@ def readme_block(heading: str) -> str:
     return m.group(1)
 
 
-def test_readme_own_model_example_runs_and_learns(tp_out: Path, tmp_path: Path,
+def test_readme_own_model_example_runs_and_learns(trajnet_out: Path, tmp_path: Path,
                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     code = readme_block("## Training your own model on the windows (PyTorch)")
     assert "WindowDataset" in code and len(code.splitlines()) <= 25
-    (tmp_path / "out").symlink_to(tp_out, target_is_directory=True)
+    (tmp_path / "out").symlink_to(trajnet_out, target_is_directory=True)
     monkeypatch.chdir(tmp_path)
     torch.manual_seed(0)
     printed = io.StringIO()

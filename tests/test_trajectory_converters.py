@@ -17,15 +17,13 @@ from unihumotion.convert import convert_dataset, merge_outputs, reformat_output
 from unihumotion.errors import UnihumotionError
 from unihumotion.validate import validate
 
+from .conftest import tree_bytes
+
 
 def synth(tmp_path: Path, name: str, size: int = 2) -> Path:
     raw = tmp_path / f"raw-{name}"
     get_converter(name).synthesize(raw, seed=3, size=size, frames=200, agents=10)
     return raw
-
-
-def tree_bytes(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 def test_synthetic_trajnetpp_converts_and_validates(tmp_path):

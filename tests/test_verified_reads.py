@@ -29,7 +29,7 @@ from unihumotion.schema import get_schema
 from unihumotion.shards import sha256_file
 from unihumotion.validate import validate
 
-from .conftest import run_cli
+from .conftest import run_cli, tree_bytes
 
 TRACK = "tracks/trajnetpp/train/part-00000.parquet"
 TRACK_H5 = "tracks/trajnetpp/train/part-00000.h5"
@@ -60,10 +60,6 @@ def read_all(ds: unihumotion.UnifiedDataset) -> None:
                 for st in settings:
                     ws = ds.windows(d, sp, st, scenes=scenes)
                     ws.batch(range(min(len(ws), 4)), modalities=("traj",))
-
-
-def tree_bytes(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 # ---------------------------------------------------------------- corruptions

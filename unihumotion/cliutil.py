@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import math
 import sys
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -34,7 +34,6 @@ _QUIET = "unihumotion.quiet"
 _JSON = "unihumotion.json"
 
 F = TypeVar("F", bound=Callable[..., Any])
-T = TypeVar("T")
 
 
 # --- JSON -----------------------------------------------------------------------------------------------------------
@@ -248,12 +247,3 @@ def progress_bar(total: int | None, label: str, enabled: bool | None = None, uni
                  initial: int = 0) -> ProgressBar:
     """A :class:`ProgressBar` (see :func:`want_progress` for ``enabled``); ``initial``: the count already done."""
     return ProgressBar(total, label, enabled, unit, initial)
-
-
-def progress_iter(items: Iterable[T], total: int | None, label: str, enabled: bool | None = None,
-                  unit: str = "it") -> Iterator[T]:
-    """``items`` with a bar advancing by one per item."""
-    with progress_bar(total, label, enabled, unit) as bar:
-        for x in items:
-            yield x
-            bar.update(1)

@@ -148,13 +148,7 @@ def staged_output(out: Path) -> Iterator[Path]:
             raise UnihumotionError("exists and is not a unihumotion dataset (no manifest.json); choose another OUT", out)
         try:
             if out.exists():
-                def link(src: str, dst: str) -> None:
-                    try:
-                        os.link(src, dst)
-                    except OSError:
-                        shutil.copy2(src, dst)
-
-                shutil.copytree(out, stage, copy_function=link)
+                shutil.copytree(out, stage, copy_function=_link_or_copy)
             else:
                 stage.mkdir()
             yield stage
@@ -167,6 +161,14 @@ def staged_output(out: Path) -> Iterator[Path]:
             if out.exists():  # the swap did not happen (or was undone): the stage is not needed
                 shutil.rmtree(stage, ignore_errors=True)
             raise
+
+
+def _link_or_copy(src: str | Path, dst: str | Path) -> None:
+    """A hard link to ``src`` at ``dst``, or a copy where the filesystem cannot link."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
 
 
 _RENAME_EXCHANGE = 2  # linux/fs.h
@@ -333,12 +335,15 @@ class _Job:
     stride: int
 
 
+_WINDOW_INPUT = ["dataset", "split", "sequence", "agent", "frame", "traj"]  # the track columns window_table reads
+
+
 def _process(conv: Converter, ref: SequenceRef, job: _Job) -> tuple[pa.Table, list[pa.Table], list, float]:
     """Read one sequence, resample it, and index its windows for every frame setting, plus the source's own
     scenes as (table, number left out) per setting when it defines any."""
     seq = conv.read(ref)
     table = sequence_table(seq, job.target_fps, job.max_gap)
-    light = table.select(["dataset", "split", "sequence", "agent", "frame", "traj"])
+    light = table.select(_WINDOW_INPUT)
     windows = [window_table(light, fs, job.target_fps, job.stride) for fs in job.settings]
     scenes = [scene_table(seq.scenes, seq.name, light, fs, job.target_fps, seq.source_fps)
               for fs in job.settings] if seq.scenes else []
@@ -483,8 +488,7 @@ def convert_dataset(
             raise UnihumotionError(f"no track rows were produced from {len(refs)} sequence(s)", raw)
         for sp, w in sorted(writers.items()):
             for rel, rows in w.shards:
-                manifest.shards.append(ShardEntry(rel, rows, sha256_file(stage / rel), fmt, "tracks", dataset, sp,
-                                                  size=(stage / rel).stat().st_size))
+                manifest.shards.append(_written_entry(stage, rel, rows, fmt, "tracks", dataset, sp))
             for fs in frame_settings:
                 _write_windows(stage, manifest, dataset, sp, fs.name, windows.get((sp, fs.name), []))
                 if (sp, fs.name) in scenes:
@@ -561,8 +565,14 @@ def _write_windows(root: Path, manifest: Manifest, dataset: str, split: str, set
     rel = window_path(dataset, split, setting, kind)
     write_parquet_atomic(table, inside(root, rel, "window path"))
     manifest.shards = [s for s in manifest.shards if s.path != rel]
-    manifest.shards.append(ShardEntry(rel, table.num_rows, sha256_file(root / rel), "parquet", kind,
-                                      dataset, split, setting, size=(root / rel).stat().st_size))
+    manifest.shards.append(_written_entry(root, rel, table.num_rows, "parquet", kind, dataset, split, setting))
+
+
+def _written_entry(root: Path, rel: str, rows: int, fmt: str, kind: str, dataset: str, split: str,
+                   setting: str | None = None) -> ShardEntry:
+    """The manifest entry of the file just written at ``root/rel``, with its sha256 and size."""
+    path = root / rel
+    return ShardEntry(rel, rows, sha256_file(path), fmt, kind, dataset, split, setting, size=path.stat().st_size)
 
 
 @holds_lock("out")
@@ -590,8 +600,7 @@ def rebuild_windows(out: str | Path, setting_names: list[str], *, stride: int | 
             entry = manifest.datasets[d]
             track_fps = exact_fps(entry.target_fps)
             for sp in entry.splits:
-                light = ["dataset", "split", "sequence", "agent", "frame", "traj"]
-                tables = [read_track_shard(inside(stage, s.path, "shard path", out / MANIFEST), light)
+                tables = [read_track_shard(inside(stage, s.path, "shard path", out / MANIFEST), _WINDOW_INPUT)
                           for s in manifest.shards_of("tracks", d, sp)]
                 table = pa.concat_tables(tables)
                 for fs in settings:
@@ -639,10 +648,7 @@ def merge_outputs(inputs: list[str | Path], out: str | Path, progress: bool = Fa
                 rel = track_shard_path(s.dataset, s.split, n, s.format)
                 dst = inside(stage, rel, "shard path")
                 dst.parent.mkdir(parents=True, exist_ok=True)
-                try:
-                    os.link(src, dst)
-                except OSError:
-                    shutil.copy2(src, dst)
+                _link_or_copy(src, dst)
                 merged.shards.append(dataclasses.replace(s, path=rel))
             merged.frame_settings.update(m.frame_settings)
         for (kind, d, sp, setting), tables in sorted(windows.items()):
@@ -695,8 +701,7 @@ def reformat_output(out: str | Path, dest: str | Path, fmt: str) -> Manifest:
                     for d in table_to_dense(table):  # one sequence at a time keeps parts on sequence bounds
                         writer.write(dense_to_table([d]))
                 for rel, rows in writer.close():
-                    new.shards.append(ShardEntry(rel, rows, sha256_file(stage / rel), fmt, "tracks", name, sp,
-                                                 size=(stage / rel).stat().st_size))
+                    new.shards.append(_written_entry(stage, rel, rows, fmt, "tracks", name, sp))
             for s in manifest.shards_of("windows", name) + manifest.shards_of("scenes", name):
                 dst = inside(stage, s.path, "shard path")
                 dst.parent.mkdir(parents=True, exist_ok=True)

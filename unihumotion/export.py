@@ -20,18 +20,18 @@ Python's ``repr``. Rows whose x or y is not finite are not written (the format h
 
 from __future__ import annotations
 
-import os
-import secrets
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
+from .atomic import write_text_atomic
+from .cliutil import check_choice
 from .errors import UnihumotionError
 from .paths import check_name, inside
+from .tables import column_values
 
 SCENE_SOURCES = ("auto", "source", "windows", "none")
 """Where :func:`export_trajnetpp` takes scene records from: ``source`` the ``.scenes.parquet`` table (the source's
@@ -132,30 +132,6 @@ def track_lines(frames: Sequence[int] | np.ndarray, agents: Sequence[int] | np.n
             for a, b, c, d, e, g in zip(fo, po, sx, sy, pn[order].tolist(), sid[order].tolist())]
 
 
-def write_text_atomic(path: str | Path, text: str, overwrite: bool = True) -> Path:
-    """Write ``text`` to ``path`` through a temporary file beside it, fsync, then ``os.replace``: a failure leaves
-    what was at ``path`` untouched. ``overwrite=False`` refuses an existing file. Errors are one line naming it."""
-    path = Path(path)
-    if not overwrite and path.exists():
-        raise UnihumotionError("exists; pass overwrite (--overwrite) to replace it", path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        finally:
-            if os.path.lexists(tmp):
-                os.unlink(tmp)
-    except OSError as err:
-        raise UnihumotionError(f"cannot write: {err.strerror or err}", path) from None
-    return path
-
-
 def write_ndjson(path: str | Path, frames: Sequence[int] | np.ndarray, agents: Sequence[int] | np.ndarray,
                  x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray,
                  scenes: Iterable[TrajnetScene] = (), *,
@@ -200,14 +176,7 @@ def write_trajnetpp(root: str | Path, split: str, name: str, frames: Sequence[in
 def tracks_arrays(table: pa.Table, frame_step: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(frames * frame_step, agents, x, y) of a unihumotion tracks table (columns ``frame``, ``agent``, ``traj``);
     rows without a trajectory are left out. x and y stay float32."""
-    traj = table.column("traj").combine_chunks()
-    valid = pc.is_valid(traj).to_numpy(zero_copy_only=False)
-    flat = traj.flatten().to_numpy(zero_copy_only=False).astype(np.float32, copy=False)
-    if len(flat) == 2 * len(traj):
-        xy = flat.reshape(-1, 2)
-    else:  # flatten() left out the slots of null rows: put the others back in place
-        xy = np.full((len(traj), 2), np.nan, np.float32)
-        xy[valid] = flat.reshape(-1, 2)
+    xy, valid = column_values(table.column("traj"), 2)
     frames = table.column("frame").to_numpy()[valid] * int(frame_step)
     return frames, table.column("agent").to_numpy()[valid], xy[valid, 0], xy[valid, 1]
 
@@ -220,12 +189,6 @@ class ExportReport:
     tracks: int = 0
     scenes: int = 0
     scene_source: dict[str, str] = field(default_factory=dict)  # split -> source, windows, or none (with reason)
-
-
-def _choose(name: str, what: str, have: Sequence[str], where: str | Path, of: str = "") -> str:
-    if name not in have:
-        raise UnihumotionError(f"unknown {what} {name!r}{of}; valid: {', '.join(have) or 'none'}", where)
-    return name
 
 
 def _scene_records(ds, dataset: str, split: str, setting: str, mode: str, frame_step: int
@@ -306,11 +269,11 @@ def export_trajnetpp(out: str | Path, dest: str | Path, dataset: str | None = No
         if len(ds.datasets) != 1:
             raise UnihumotionError(f"name a dataset (--dataset); valid: {', '.join(ds.datasets) or 'none'}", out)
         dataset = ds.datasets[0]
-    _choose(dataset, "dataset", ds.datasets, out)
+    check_choice("dataset", dataset, ds.datasets, out)
     have = ds.splits(dataset)
     splits = list(dict.fromkeys(splits)) or have
     for sp in splits:
-        _choose(sp, "split", have, out, f" of {dataset}")
+        check_choice("split", sp, have, out)
     if scenes != "none":
         check_name(setting, "frame setting name")
         ds.frame_setting(setting)  # an unknown name is refused with the known ones

@@ -116,13 +116,20 @@ def _open(path: Path, shared: bool) -> int | None:
         return None
 
 
-def _acquire(fd: int, path: Path, out: Path, mode: int, timeout: float | None) -> None:
+def _try_lock(fd: int, mode: int) -> bool:
+    """One non-blocking ``flock`` attempt: True when taken, False when another process holds it."""
     try:
         fcntl.flock(fd, mode | fcntl.LOCK_NB)
-        return
+        return True
     except OSError as err:
         if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
             raise
+        return False
+
+
+def _acquire(fd: int, path: Path, out: Path, mode: int, timeout: float | None) -> None:
+    if _try_lock(fd, mode):
+        return
     holder = _holder(fd)
     wait = "" if timeout is None else f" (up to {timeout:g} s)"
     print(f"waiting for the lock on {out} held by another unihumotion process{holder}{wait}",
@@ -132,13 +139,7 @@ def _acquire(fd: int, path: Path, out: Path, mode: int, timeout: float | None) -
         return
     deadline = time.monotonic() + timeout
     delay = 0.01
-    while True:
-        try:
-            fcntl.flock(fd, mode | fcntl.LOCK_NB)
-            return
-        except OSError as err:
-            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise
+    while not _try_lock(fd, mode):
         left = deadline - time.monotonic()
         if left <= 0:
             raise UnihumotionError(f"timed out after {timeout:g} s waiting for the lock on {out} held by "

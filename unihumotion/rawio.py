@@ -155,19 +155,6 @@ def check_int(value: Any, path: Path, line: int | str | None, what: str, lo: int
     return int(value)
 
 
-def check_number(value: Any, path: Path, line: int | str | None, what: str, limit: float) -> float:
-    """``value`` as a float when it is a number (not a bool, not a string) that is finite and within ``+-limit``."""
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-    try:
-        number = float(value) if ok else float("nan")
-    except OverflowError:  # an integer too large for a float
-        number = float("inf")
-    if not abs(number) <= limit:
-        kind = "a number" if ok else f"a number, not {type(value).__name__}"
-        raise FormatError(f"{what} must be {kind} within +-{limit:g}, got {_short(value)}", path, line)
-    return number
-
-
 def beyond(values: Any, limit: float, allow_nan: bool = False) -> np.ndarray:
     """Per row (first axis) of numeric ``values``: True where a value is not finite or beyond ``+-limit``.
 

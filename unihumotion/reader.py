@@ -332,6 +332,7 @@ class UnifiedDataset:
         self.verify = verify
         self.manifest = Manifest.load(self.path)
         self._checked: set[tuple[str, str]] = set()
+        self._footers: dict[str, pq.FileMetaData] = {}  # shard path -> the Parquet footer its check read
         self._modalities: dict[tuple[str, str], list[str]] = {}
 
     def check(self, dataset: str | None = None, split: str | None = None) -> None:
@@ -347,7 +348,9 @@ class UnifiedDataset:
             return
         for s in self.manifest.shards:
             if s.dataset == dataset and s.split == split:
-                check_shard(self.path, s, self.verify)
+                footer = check_shard(self.path, s, self.verify)
+                if footer is not None:
+                    self._footers[s.path] = footer
         self._checked.add((dataset, split))
 
     def _shard_path(self, s: ShardEntry) -> Path:
@@ -383,7 +386,8 @@ class UnifiedDataset:
 
     def modalities(self, dataset: str, split: str) -> list[str]:
         """The modalities (schema order) that at least one track row of (dataset, split) has. From the Parquet
-        footers' null counts where they have them, so an absent modality is never read."""
+        footers' null counts where they have them (the footers the split check read), so an absent modality is
+        never read."""
         key = (dataset, split)
         if key not in self._modalities:
             self._entry(dataset)
@@ -393,7 +397,7 @@ class UnifiedDataset:
                 path = self._shard_path(s)
                 unknown = [m for m in names if m not in found]
                 if s.format == "parquet":
-                    known, unknown = _footer_presence(path, unknown)
+                    known, unknown = _footer_presence(self._footers[s.path], unknown)
                     found |= known
                 if unknown:
                     table = read_track_shard(path, unknown)
@@ -457,9 +461,10 @@ class UnifiedDataset:
         return sorted({s.setting for s in self.manifest.shards_of("scenes", dataset, split)})
 
 
-def check_shard(out: str | Path, s: ShardEntry, verify: bool = False) -> Path:
+def check_shard(out: str | Path, s: ShardEntry, verify: bool = False) -> pq.FileMetaData | None:
     """Check one shard of OUT's manifest before use: inside OUT, present, its size, and for Parquet the footer's
-    row count and columns; with ``verify`` its sha256 too. Returns its path; a problem is one line naming it."""
+    row count and columns; with ``verify`` its sha256 too. Returns the Parquet footer it read (None for HDF5); a
+    problem is one line naming the file."""
     out = Path(out)
     path = inside(out, s.path, "shard path", out / MANIFEST)
     hint = f"run `unihumotion validate {out}`"
@@ -473,8 +478,10 @@ def check_shard(out: str | Path, s: ShardEntry, verify: bool = False) -> Path:
         raise UnihumotionError(f"listed in the manifest but not a file; {hint}", path)
     if s.size is not None and size != s.size:
         raise UnihumotionError(f"{size} bytes, the manifest says {s.size}: the file changed; {hint}", path)
+    footer = None
     if s.format == "parquet":
-        rows, found = read_parquet_footer(path)
+        footer = read_parquet_footer(path)
+        rows, found = footer.num_rows, footer.schema.to_arrow_schema()
         schema = get_schema()
         want = {"tracks": schema.track_arrow_schema, "windows": schema.window_arrow_schema,
                 "scenes": schema.scene_arrow_schema}[s.kind]()
@@ -490,17 +497,13 @@ def check_shard(out: str | Path, s: ShardEntry, verify: bool = False) -> Path:
         if digest != s.sha256:
             raise UnihumotionError(f"sha256 mismatch (file {digest[:12]}..., manifest {s.sha256[:12]}...): the file "
                                    f"changed; {hint}", path)
-    return path
+    return footer
 
 
-def _footer_presence(path: Path, names: list[str]) -> tuple[set[str], list[str]]:
+def _footer_presence(meta: pq.FileMetaData, names: list[str]) -> tuple[set[str], list[str]]:
     """From a Parquet footer: the modalities of ``names`` that some row has, and those its statistics cannot
     tell (no null count). A fixed-size-list column is all null when each row group holds exactly one null leaf
     value per row."""
-    try:
-        meta = pq.read_metadata(path)
-    except (OSError, pa.ArrowException, ValueError):
-        return set(), names  # the read that follows names the problem
     leaf = {meta.schema.column(i).path.split(".")[0]: i for i in range(meta.num_columns)}
     found, unknown = set(), []
     for m in names:

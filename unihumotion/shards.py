@@ -265,11 +265,10 @@ def upgrade_scene_table(table: pa.Table, path: Path | str | None = None) -> pa.T
     return table.set_column(i, field, pa.array(lists, field.type))
 
 
-def read_parquet_footer(path: Path) -> tuple[int, pa.Schema]:
-    """Row count and Arrow schema from a Parquet footer, without reading any data page."""
+def read_parquet_footer(path: Path) -> pq.FileMetaData:
+    """A Parquet footer (row count, schema, row-group statistics), without reading any data page."""
     try:
-        meta = pq.read_metadata(path)
-        return meta.num_rows, meta.schema.to_arrow_schema()
+        return pq.read_metadata(path)
     except (OSError, pa.ArrowException, ValueError) as err:
         raise UnihumotionError(f"cannot read Parquet footer: {_one_line(err)}", path) from None
 

@@ -107,7 +107,7 @@ class DenseSequence:
     present: dict[str, np.ndarray]  # name -> (A, F) bool
 
 
-def _column_values(col: pa.ChunkedArray | pa.Array, size: int) -> tuple[np.ndarray, np.ndarray]:
+def column_values(col: pa.ChunkedArray | pa.Array, size: int) -> tuple[np.ndarray, np.ndarray]:
     """A fixed_size_list column -> ((N, size) float32 with NaN rows where null, (N,) presence)."""
     if isinstance(col, pa.ChunkedArray):
         col = col.combine_chunks()
@@ -137,7 +137,7 @@ def table_to_dense(table: pa.Table, modalities: list[str] | None = None) -> list
     type_all = table.column("agent_type").to_numpy(zero_copy_only=False)
     ds_all = table.column("dataset").to_numpy(zero_copy_only=False)
     split_all = table.column("split").to_numpy(zero_copy_only=False)
-    mod_values = {m: _column_values(table.column(m), schema.modalities[m].size) for m in names}
+    mod_values = {m: column_values(table.column(m), schema.modalities[m].size) for m in names}
     out = []
     for s, e in zip(starts, ends):
         agent, frame = agent_all[s:e], frame_all[s:e]

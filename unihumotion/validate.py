@@ -101,7 +101,7 @@ def _strip_where(err: UnihumotionError, rel: str) -> str:
 def _check_tracks(rep: Report, manifest: Manifest, s, path: Path, expected: pa.Schema, physics: bool) -> None:
     schema = get_schema()
     if s.format == "parquet":
-        _, found = read_parquet_footer(path)
+        found = read_parquet_footer(path).schema.to_arrow_schema()
         if not found.equals(expected, check_metadata=False):
             rep.error(s.path, f"columns differ from schema {schema.version}: {found.names}")
             return

@@ -15,8 +15,6 @@ from __future__ import annotations
 import html
 import json
 import math
-import os
-import secrets
 from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
@@ -29,6 +27,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from .atomic import write_text_atomic
 from .errors import UnihumotionError
 from .schema import FrameSetting, exact_fps, fps_label, get_schema
 from .tables import DenseSequence, frame_times, table_to_dense
@@ -361,23 +360,12 @@ def render_html(scene: dict[str, Any]) -> str:
 def write_view(out: str | Path, dataset: str, split: str | None, sequence: str | None, dest: str | Path, *,
                predictions: str | Path | None = None, start: float | None = None, end: float | None = None,
                ego: int | None = None, max_values: int = MAX_VALUES) -> ViewResult:
-    """Write the page for one sequence to ``dest`` (atomically: a temporary file, then os.replace)."""
+    """Write the page for one sequence to ``dest`` (atomically: :func:`unihumotion.atomic.write_text_atomic`)."""
     dest = Path(dest)
     if dest.is_dir():
         raise UnihumotionError("cannot write: it is a folder", dest)
     scene = build_scene(out, dataset, split, sequence, predictions=predictions, start=start, end=end, ego=ego,
                         max_values=max_values)
-    data = render_html(scene).encode("utf-8")
-    tmp = dest.with_name(f".{dest.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
-    try:
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, dest)
-    except OSError as err:
-        raise UnihumotionError(f"cannot write: {err.strerror or err}", dest) from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return ViewResult(dest, len(data), len(scene["agents"]), scene["frames"], scene["step"], scene["fps"],
+    write_text_atomic(dest, render_html(scene))
+    return ViewResult(dest, dest.stat().st_size, len(scene["agents"]), scene["frames"], scene["step"], scene["fps"],
                       len(scene["predictions"]), scene["notes"])

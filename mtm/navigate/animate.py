@@ -3,14 +3,13 @@ fading tracks (the near future strong, the far future faint). Needs matplotlib (
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from unihumotion.errors import UnihumotionError
 
-from ..outputs import check_writable, write_bytes_atomic
+from ..outputs import check_writable, write_atomic
 from .evaluate import EpisodeResult
 from .scenario import RADIUS, Episode
 
@@ -82,11 +81,7 @@ def write_gif(path: str | Path, episode: Episode, result: EpisodeResult, predict
     frames = list(range(steps)) + [steps - 1] * int(fps)  # hold the last frame for a second
     anim = FuncAnimation(fig, draw, frames=frames, blit=False)
     try:
-        with tempfile.TemporaryDirectory() as d:
-            f = Path(d) / "episode.gif"
-            anim.save(f, writer=PillowWriter(fps=fps), dpi=dpi)
-            data = f.read_bytes()
+        write_atomic(path, lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps), dpi=dpi))
     finally:
         plt.close(fig)
-    write_bytes_atomic(path, data)
     return steps

@@ -17,7 +17,6 @@ Scene tags follow Trajnet++'s categories in a simplified form: 1 static (the pri
 
 from __future__ import annotations
 
-import json
 import os
 import secrets
 import shutil
@@ -26,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from unihumotion.cliutil import dumps
 from unihumotion.errors import UnihumotionError
 from unihumotion.export import TrajnetScene, write_trajnetpp
 
@@ -107,7 +107,7 @@ def simulate_tree(out: str | Path, count: int, seed: int, scenario: Scenario,
                 "split": "episode index % 5 == 4 -> test", **counts}
         with writing(tmp):
             tmp.mkdir(parents=True, exist_ok=True)
-            (tmp / "simulation.json").write_text(json.dumps(meta, indent=2) + "\n")
+            (tmp / "simulation.json").write_text(dumps(meta) + "\n")
             if out.is_dir():
                 out.rmdir()  # empty, checked above
             os.replace(tmp, out)
