@@ -1,9 +1,11 @@
 """Conversion and loading benchmarks (results in docs/benchmarks.md). Not a test: run it by hand.
 
-    python bench/bench_convert.py [--quick] [--repeats 3] [--only trajnetpp,jta,...]
+    python bench/bench_convert.py [--quick] [--repeats 3] [--only trajnetpp,jta,...] [--floors]
 
-Every figure is a whole process (wall time and peak RSS) measured in the same run as its baseline, runs
+Every figure is a whole process (wall time, CPU time and peak RSS) measured in the same run as its baseline, runs
 alternating A B A B; ratios are taken pair by pair and their median reported, because these machines are noisy.
+``--floors`` runs only the floors of issue 12: Trajnet++ and ETH/UCY at 1 M rows in two shapes against a stdlib
+parse plus a pyarrow write of the same rows (``bench/floors.py parse-write``), and NBA against its parse.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 WORK = REPO / "bench" / "results"
@@ -38,9 +42,11 @@ def paired(a: list[str], b: list[str], repeats: int, before=None) -> dict[str, f
                 before()
             acc.append(measure(cmd))
     ratios = [x["wall_s"] / y["wall_s"] for x, y in zip(ra, rb)]
+    cpu_ratios = [x["cpu_s"] / y["cpu_s"] for x, y in zip(ra, rb)]
     return {"a_wall_s": statistics.median(x["wall_s"] for x in ra), "b_wall_s": statistics.median(y["wall_s"] for y in rb),
+            "a_cpu_s": statistics.median(x["cpu_s"] for x in ra), "b_cpu_s": statistics.median(y["cpu_s"] for y in rb),
             "a_peak_mib": max(x["peak_mib"] for x in ra), "b_peak_mib": max(y["peak_mib"] for y in rb),
-            "ratio": statistics.median(ratios)}
+            "ratio": statistics.median(ratios), "cpu_ratio": statistics.median(cpu_ratios), "repeats": repeats}
 
 
 def cli(*args: str) -> list[str]:
@@ -55,7 +61,7 @@ def rows_of(out: Path, dataset: str) -> int:
 def synth(dataset: str, raw: Path, **kw) -> Path:
     if raw.exists():
         return raw
-    from converters.registry import get_converter
+    from unihumotion.converters.registry import get_converter
 
     get_converter(dataset).synthesize(raw, seed=0, **kw)
     return raw
@@ -104,20 +110,62 @@ def bench_dataset(name: str, repeats: int, quick: bool) -> dict:
     return result
 
 
-def bench_trajnetpp_floor(repeats: int) -> dict:
-    raw = synth("trajnetpp", WORK / "raw-trajnetpp-large", **CASES["trajnetpp"][1])
-    out, floor_out = WORK / "out-tp-floor", WORK / "floor-tp"
+FLOOR_SHAPES = {"wide": (10, 1000), "real-like": (46, 220)}  # files, walkers per file (every one on 100 frames)
+FLOOR_FRAMES = 100
 
-    def clean():
-        shutil.rmtree(out, ignore_errors=True)
-        shutil.rmtree(floor_out, ignore_errors=True)
 
-    r = paired(cli("convert", "trajnetpp", str(raw), str(out), "--quiet"),
-               [PY, str(REPO / "bench" / "floors.py"), "parse-write", "trajnetpp", str(raw), str(floor_out)], repeats,
-               before=clean)
-    clean()
-    subprocess.run(cli("convert", "trajnetpp", str(raw), str(out), "--quiet"), check=True, cwd=REPO)
-    return {"vs_parse_write": r, "rows": rows_of(out, "trajnetpp")}
+def floor_raw(dataset: str, shape: str) -> Path:
+    """About 1 M rows of Trajnet++ ndjson or ETH/UCY SGAN txt in one of issue 12's shapes: 10 files of 1,000
+    walkers, or 46 files of 220 (the real files' crowd size), each walker on all 100 frames (frame step 10).
+    Positions are rounded to 0.01 m as in the real files; Trajnet++ files hold a scene record (21 samples) every 4
+    samples of every walker, one per 5 track rows as in the real training files."""
+    files, walkers = FLOOR_SHAPES[shape]
+    raw = WORK / f"raw-{dataset}-{shape}"
+    if raw.exists():
+        return raw
+    tmp = raw.with_name(raw.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    t = 0.4 * np.arange(FLOOR_FRAMES)[:, None, None]
+    for i in range(files):
+        rng = np.random.default_rng(1000 * files + i)
+        xy = rng.uniform(-10, 10, (walkers, 2)) + rng.normal(0, 0.5, (walkers, 2)) * t
+        xy = np.round(xy + rng.normal(0, 0.02, (FLOOR_FRAMES, walkers, 2)).cumsum(axis=0), 2)
+        if dataset == "trajnetpp":
+            scenes = [{"scene": {"id": k, "p": p, "s": 10 * s, "e": 10 * (s + 20), "fps": 2.5,
+                                 "tag": [1 + k % 4, [] if k % 4 != 2 else [1]]}}
+                      for k, (p, s) in enumerate((p, s) for p in range(walkers) for s in range(0, FLOOR_FRAMES - 20, 4))]
+            tracks = [{"track": {"f": 10 * f, "p": p, "x": float(xy[f, p, 0]), "y": float(xy[f, p, 1])}}
+                      for f in range(FLOOR_FRAMES) for p in range(walkers)]
+            (tmp / f"scene_{i:04d}.ndjson").write_text("".join(json.dumps(r) + "\n" for r in scenes + tracks))
+        else:
+            (tmp / f"scene_{i:04d}.txt").write_text("".join(f"{10 * f}\t{float(p)}\t{xy[f, p, 0]:.2f}\t{xy[f, p, 1]:.2f}\n"
+                                                        for f in range(FLOOR_FRAMES) for p in range(walkers)))
+    tmp.rename(raw)
+    return raw
+
+
+def bench_floors(repeats: int) -> dict:
+    """Trajnet++ and ETH/UCY conversions against the stdlib parse + pyarrow write floor, in both shapes."""
+    res = {}
+    for dataset in ("trajnetpp", "eth_ucy"):
+        for shape in FLOOR_SHAPES:
+            raw = floor_raw(dataset, shape)
+            out, floor_out = WORK / f"out-floor-{dataset}", WORK / f"floor-{dataset}"
+
+            def clean(out=out, floor_out=floor_out):
+                shutil.rmtree(out, ignore_errors=True)
+                shutil.rmtree(floor_out, ignore_errors=True)
+
+            print(f"floor: {dataset} {shape} ...", file=sys.stderr)
+            r = paired(cli("convert", dataset, str(raw), str(out), "--quiet"),
+                       [PY, str(REPO / "bench" / "floors.py"), "parse-write", dataset, str(raw), str(floor_out)],
+                       repeats, before=clean)
+            clean()
+            subprocess.run(cli("convert", dataset, str(raw), str(out), "--quiet"), check=True, cwd=REPO)
+            res[f"{dataset}/{shape}"] = r | {"rows": rows_of(out, dataset), "files": FLOOR_SHAPES[shape][0]}
+            clean()
+    return res
 
 
 def bench_workers(names: list[str], repeats: int) -> dict:
@@ -164,16 +212,21 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--only", default=",".join(CASES))
+    ap.add_argument("--floors", action="store_true", help="only the floors of issue 12 (and NBA against its parse)")
     args = ap.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
+    if args.floors:
+        results = {"floors": bench_floors(args.repeats), "datasets": {"nba": bench_dataset("nba", args.repeats, False)}}
+        (WORK / "floors.json").write_text(json.dumps(results, indent=2))
+        print(report(results))
+        return
     results = {"datasets": {}}
     for name in args.only.split(","):
         print(f"benchmarking {name} ...", file=sys.stderr)
         results["datasets"][name] = bench_dataset(name, args.repeats, args.quick)
         (WORK / "convert.json").write_text(json.dumps(results, indent=2))
-    if not args.quick and "trajnetpp" in args.only:
-        print("trajnetpp floor and workers ...", file=sys.stderr)
-        results["trajnetpp_floor"] = bench_trajnetpp_floor(args.repeats)
+    if not args.quick and {"trajnetpp", "eth_ucy"} & set(args.only.split(",")):
+        results["floors"] = bench_floors(args.repeats)
     if not args.quick:
         print("workers ...", file=sys.stderr)
         results["workers"] = bench_workers([n for n in ("trajnetpp", "jta") if n in args.only], args.repeats)
@@ -183,22 +236,27 @@ def main() -> None:
 
 
 def report(r: dict) -> str:
-    lines = ["| dataset | scale | raw MiB | track rows | convert s | rows/s | peak MiB | parse-only s | convert / parse |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| dataset | scale | raw MiB | track rows | convert s | rows/s | peak MiB | parse-only s | convert / parse "
+             "| CPU ratio |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, d in r["datasets"].items():
         for label, x in d.items():
             lines.append(f"| {name} | {label} | {x['raw_mib']:.1f} | {x['rows']:,} | {x['a_wall_s']:.2f} | "
-                         f"{x['rows_per_s']:,.0f} | {x['a_peak_mib']:.0f} | {x['b_wall_s']:.2f} | {x['ratio']:.2f} |")
-    if "trajnetpp_floor" in r:
-        f = r["trajnetpp_floor"]
-        v = f["vs_parse_write"]
-        lines += ["", f"Trajnet++ {f['rows']:,} rows: convert {v['a_wall_s']:.2f} s vs json.loads + pyarrow write "
-                  f"{v['b_wall_s']:.2f} s: ratio {v['ratio']:.2f}; peak {v['a_peak_mib']:.0f} MiB vs {v['b_peak_mib']:.0f} MiB."]
+                         f"{x['rows_per_s']:,.0f} | {x['a_peak_mib']:.0f} | {x['b_wall_s']:.2f} | {x['ratio']:.2f} | "
+                         f"{x['cpu_ratio']:.2f} |")
+    if "floors" in r:
+        lines += ["", "| dataset | shape | files | rows | convert wall s | floor wall s | wall ratio | convert CPU s | "
+                  "floor CPU s | CPU ratio | convert peak MiB | floor peak MiB |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for key, v in r["floors"].items():
+            dataset, shape = key.split("/")
+            lines.append(f"| {dataset} | {shape} | {v['files']} | {v['rows']:,} | {v['a_wall_s']:.2f} | {v['b_wall_s']:.2f} | "
+                         f"**{v['ratio']:.2f}** | {v['a_cpu_s']:.2f} | {v['b_cpu_s']:.2f} | **{v['cpu_ratio']:.2f}** | "
+                         f"{v['a_peak_mib']:.0f} | {v['b_peak_mib']:.0f} |")
     for name, w in r.get("workers", {}).items():
         lines.append(f"{name} --workers 2 vs 1: {w['a_wall_s']:.2f} s vs {w['b_wall_s']:.2f} s "
                      f"(ratio {w['ratio']:.2f}, speed-up {1 / w['ratio']:.2f}x).")
-    lines += ["", "| windows | count | windows/s (one core) |", "|---|---|---|"]
-    lines += [f"| {k} | {v['windows']:,} | {v['windows_per_s']:,.0f} |" for k, v in r["windows"].items()]
+    if "windows" in r:
+        lines += ["", "| windows | count | windows/s (one core) |", "|---|---|---|"]
+        lines += [f"| {k} | {v['windows']:,} | {v['windows_per_s']:,.0f} |" for k, v in r["windows"].items()]
     return "\n".join(lines)
 
 

@@ -29,11 +29,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from converters.registry import get_converter  # noqa: E402
-from unihumotion.convert import locked_output  # noqa: E402
+from unihumotion.converters.registry import get_converter  # noqa: E402
+from unihumotion.staging import locked_output  # noqa: E402
 from unihumotion.validate import validate  # noqa: E402
 
-NO_EXCHANGE = ("import sys, unihumotion.convert as C; C._exchange = lambda a, b: False; "
+NO_EXCHANGE = ("import sys, unihumotion.staging as S; S._exchange = lambda a, b: False; "
                "sys.argv[0] = 'unihumotion'; from unihumotion.cli import main; main()")
 
 

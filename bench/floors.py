@@ -1,7 +1,9 @@
 """Baselines the conversion benchmark compares against, run as whole processes.
 
 - ``parse-write trajnetpp RAW OUT``: read every ndjson line with json.loads and write the same keys and traj
-  column with pyarrow (no validation, resampling, windows or manifest): the floor of issue 2.
+  column with pyarrow (no validation, resampling, windows or manifest): the floor of issues 2 and 12.
+- ``parse-write eth_ucy RAW OUT``: the same for ETH/UCY txt files, each line split and its values read with
+  float() (the stdlib parse of a whitespace-separated text).
 - ``parse DATASET RAW [--option k=v]``: only the converter's own parsing (list + read every sequence), no
   resampling or writing: the floor of each converter's benchmark.
 """
@@ -28,17 +30,35 @@ def parse_write_trajnetpp(raw: Path, out: Path) -> None:
                 fr.append(t["f"])
                 p.append(t["p"])
                 xy.append((t["x"], t["y"]))
-        n = len(fr)
-        table = pa.table({
-            "dataset": pa.array(["trajnetpp"] * n), "split": pa.array(["train"] * n),
-            "sequence": pa.array([f.stem] * n), "agent": pa.array(p, pa.int64()), "frame": pa.array(fr, pa.int64()),
-            "traj": pa.FixedSizeListArray.from_arrays(pa.array(np.asarray(xy, np.float32).reshape(-1)), 2),
-        }).sort_by([("agent", "ascending"), ("frame", "ascending")])
-        pq.write_table(table, out / f"{f.stem}.parquet", compression="zstd")
+        _write("trajnetpp", f.stem, fr, p, xy, out)
+
+
+def parse_write_eth_ucy(raw: Path, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    for f in sorted(raw.rglob("*.txt")):
+        fr, p, xy = [], [], []
+        for line in f.open():
+            parts = line.split()
+            if parts:
+                frame, ped, x, y = (float(v) for v in parts)
+                fr.append(int(frame))
+                p.append(int(ped))
+                xy.append((x, y))
+        _write("eth_ucy", f.stem, fr, p, xy, out)
+
+
+def _write(dataset: str, name: str, fr: list[int], p: list[int], xy: list[tuple[float, float]], out: Path) -> None:
+    n = len(fr)
+    table = pa.table({
+        "dataset": pa.array([dataset] * n), "split": pa.array(["train"] * n),
+        "sequence": pa.array([name] * n), "agent": pa.array(p, pa.int64()), "frame": pa.array(fr, pa.int64()),
+        "traj": pa.FixedSizeListArray.from_arrays(pa.array(np.asarray(xy, np.float32).reshape(-1)), 2),
+    }).sort_by([("agent", "ascending"), ("frame", "ascending")])
+    pq.write_table(table, out / f"{name}.parquet", compression="zstd")
 
 
 def parse_only(dataset: str, raw: Path, options: dict[str, str]) -> None:
-    from converters.registry import get_converter
+    from unihumotion.converters.registry import get_converter
 
     conv = get_converter(dataset)(raw, **options)
     rows = 0
@@ -50,7 +70,8 @@ def parse_only(dataset: str, raw: Path, options: dict[str, str]) -> None:
 
 if __name__ == "__main__":
     if sys.argv[1] == "parse-write":
-        parse_write_trajnetpp(Path(sys.argv[3]), Path(sys.argv[4]))
+        {"trajnetpp": parse_write_trajnetpp, "eth_ucy": parse_write_eth_ucy}[sys.argv[2]](Path(sys.argv[3]),
+                                                                                      Path(sys.argv[4]))
     else:
         opts = dict(a.split("=", 1) for a in sys.argv[4:])
         parse_only(sys.argv[2], Path(sys.argv[3]), opts)

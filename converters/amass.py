@@ -43,7 +43,6 @@ from typing import Any
 
 import numpy as np
 
-from converters.base import Converter, ConverterOption, SequenceRef
 from unihumotion import kinematics as K
 from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.joints import to_unified
@@ -51,6 +50,8 @@ from unihumotion.safe_pickle import load_npz_member
 from unihumotion.schema import exact_fps, limits
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.synthetic_body import smpl_like_skeleton
+
+from .base import Converter, ConverterOption, SequenceRef
 
 SPLITS: dict[str, str] = {
     **{s: "train" for s in ("CMU", "MPI_Limits", "PosePrior", "TotalCapture", "Eyes_Japan_Dataset", "KIT", "EKUT",

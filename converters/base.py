@@ -3,7 +3,8 @@
 A converter knows one raw layout. It lists the raw sequences cheaply (:meth:`Converter.sequences`) and reads one
 at a time (:meth:`Converter.read`) into a :class:`unihumotion.sequence.Sequence` at the source rate. Everything
 else (fps resampling, the Arrow table, shards, windows, manifest, atomic writes, workers, sharding across
-machines) is done by the core in :mod:`unihumotion.convert`, the same way for every dataset.
+machines) is done by the pipeline in :mod:`unihumotion.convert`, the same way for every dataset. Converters
+import only the core of ``unihumotion`` (this module included), never the pipeline nor each other.
 """
 
 from __future__ import annotations

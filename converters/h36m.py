@@ -46,7 +46,6 @@ from typing import Any
 
 import numpy as np
 
-from converters.base import Converter, ConverterOption, SequenceRef
 from unihumotion import kinematics as K
 from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.joints import to_unified
@@ -54,6 +53,8 @@ from unihumotion.rawio import raw_files, raw_stem, read_text
 from unihumotion.safe_pickle import load_npz_member
 from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
+
+from .base import Converter, ConverterOption, SequenceRef
 
 SPLITS: dict[str, str] = {"S1": "train", "S6": "train", "S7": "train", "S8": "train", "S9": "train",
                           "S11": "val", "S5": "test"}

@@ -1,5 +1,7 @@
-"""Find converters: the built-in ones by name, third-party ones through the ``unihumotion.converters``
-entry-point group (``[project.entry-points."unihumotion.converters"] mydata = "mypkg.conv:MyConverter"``)."""
+"""Find converters by name: the built-in ones (modules of this package), third-party ones through the
+``unihumotion.converters`` entry-point group (``[project.entry-points."unihumotion.converters"]
+mydata = "mypkg.conv:MyConverter"``). A converter is known, and recorded in manifests, by its name only
+(``trajnetpp``), never by where its code lives."""
 
 from __future__ import annotations
 
@@ -10,22 +12,23 @@ from unihumotion.errors import UnihumotionError
 
 from .base import Converter
 
-BUILTIN: dict[str, str] = {
-    "trajnetpp": "converters.trajnetpp:TrajnetppConverter",
-    "eth_ucy": "converters.eth_ucy:EthUcyConverter",
-    "jta": "converters.jta:JtaConverter",
-    "jrdb_pose": "converters.jrdb_pose:JrdbPoseConverter",
-    "nba": "converters.nba:NbaConverter",
-    "h36m": "converters.h36m:H36mConverter",
-    "amass": "converters.amass:AmassConverter",
-    "3dpw": "converters.threedpw:ThreeDpwConverter",
+BUILTIN: dict[str, str] = {  # name -> "module of this package:class"
+    "trajnetpp": "trajnetpp:TrajnetppConverter",
+    "eth_ucy": "eth_ucy:EthUcyConverter",
+    "jta": "jta:JtaConverter",
+    "jrdb_pose": "jrdb_pose:JrdbPoseConverter",
+    "nba": "nba:NbaConverter",
+    "h36m": "h36m:H36mConverter",
+    "amass": "amass:AmassConverter",
+    "3dpw": "threedpw:ThreeDpwConverter",
 }
 
 ENTRY_POINT_GROUP = "unihumotion.converters"
 
 
 def _targets() -> dict[str, str]:
-    targets = dict(BUILTIN)
+    """Name -> "module:class", built-in modules as absolute names; a built-in name cannot be taken over."""
+    targets = {name: f"{__package__}.{target}" for name, target in BUILTIN.items()}
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         targets.setdefault(ep.name, ep.value)
     return targets
@@ -38,6 +41,7 @@ def available() -> list[str]:
 
 
 def get_converter(name: str) -> type[Converter]:
+    """The converter class registered as ``name``; an unknown or unloadable one is one line."""
     targets = _targets()
     if name not in targets:
         raise UnihumotionError(f"unknown dataset {name!r}; available: {', '.join(available())}")

@@ -34,7 +34,6 @@ from typing import Any
 
 import numpy as np
 
-from converters.base import Converter, SequenceRef
 from unihumotion import kinematics as K
 from unihumotion.errors import FormatError
 from unihumotion.joints import to_unified
@@ -42,6 +41,8 @@ from unihumotion.safe_pickle import safe_load
 from unihumotion.schema import limits
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.synthetic_body import smpl_like_skeleton
+
+from .base import Converter, SequenceRef
 
 FOLDERS = {"train": "train", "validation": "val", "test": "test"}
 FPS = 30

@@ -78,11 +78,6 @@ def set_rng_state(s: dict[str, Any]) -> None:
     random.setstate((p["version"], tuple(p["state"]), p["gauss_next"]))
 
 
-def make_checkpoint(model: MultiTransmotion, cfg: Config, frame_settings: dict[str, dict], **extra: Any) -> dict[str, Any]:
-    return {"model": model.state_dict(), "config": cfg.to_dict(), "schema_version": get_schema().version,
-            "frame_settings": frame_settings, **extra}
-
-
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a checkpoint: footer checksum first, then ``torch.load(weights_only=True)``, so no code runs; every
     problem is one line naming the file."""

@@ -86,7 +86,7 @@ def main() -> None:
 
 @main.command("train", epilog="Example: mtm train --data OUT --config tiny --max-steps 200 --out runs/tiny")
 @click.option("--data", "data", required=True, type=click.Path(exists=True, file_okay=False), help="converted OUT folder")
-@click.option("--config", "config", default=None, help="TOML file, or a shipped config name (tiny, pretrain, nba, ...; default: the defaults)")
+@click.option("--config", "config", default=None, help="TOML file, or a shipped config name (tiny, trajnetpp, pretrain-paper, nba-paper, ...; default: the CPU-scale defaults, as trajnetpp.toml)")
 @click.option("--init", "init", default=None, type=click.Path(exists=True, dir_okay=False), help="pre-trained checkpoint  [default: none]")
 @click.option("--setting", default="", help="frame setting (default: every setting present)")
 @_datasets
@@ -403,8 +403,10 @@ def navigate_simulate_cmd(episodes, out, seed, kind, humans, human_model) -> Non
 @click.option("--gif-episode", default=0, show_default=True, type=click.IntRange(min=0),
               help="which episode --gif animates")
 @click.option("--threads", default=1, show_default=True, type=click.IntRange(1, 256), help="torch threads (mtm)")
+@click.option("--modes", default=None, type=click.Choice(["best", "all"]),
+              help="mtm: every mode weighted by its probability, or the best-scored one  [default: all]")
 def navigate_run_cmd(predictor, checkpoint, episodes, seed, kind, humans, human_model, baseline, as_json, out, gif,
-                     gif_episode, threads) -> None:
+                     gif_episode, threads, modes) -> None:
     """Run the social-force robot through paired episodes with a predictor; rates with 95 % intervals."""
     import torch
 
@@ -422,11 +424,15 @@ def navigate_run_cmd(predictor, checkpoint, episodes, seed, kind, humans, human_
         _fail("--checkpoint is only for --predictor mtm")
     torch.set_num_threads(threads)
     scenario = Scenario(kind, humans, human_model)
-    pred = make_predictor(predictor, checkpoint)
+    if predictor != "mtm" and modes:
+        _fail("--modes is only for --predictor mtm")
+    modes = modes or "all"
+    pred = make_predictor(predictor, checkpoint, modes=modes)
     require_jupedsim()
     summary, _ = run_benchmark(scenario, pred, episodes, seed, baseline=baseline)
     if checkpoint:
         summary["checkpoint"] = str(checkpoint)
+        summary["modes"] = modes
     if gif:
         from .navigate.animate import write_gif
 

@@ -18,9 +18,9 @@ from typing import Any, get_args, get_origin, get_type_hints
 
 from unihumotion.errors import UnihumotionError
 from unihumotion.paths import check_name
-from unihumotion.schema import get_schema
+from unihumotion.schema import get_schema, model_modalities
 
-MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
+MODALITIES = model_modalities()  # the schema's modalities less the auxiliary ones (visibility)
 
 
 class ConfigError(UnihumotionError):
@@ -93,13 +93,16 @@ def dataclass_from_table(cls: type, raw: Any, prefix: str, where: str) -> Any:
 
 @dataclass
 class ModelConfig:
-    d_model: int = 128
+    """The model. The defaults are the CPU-scale model that beat constant velocity on held-out real Trajnet++ in 14
+    minutes on 2 cores (docs/results.md, run I); the paper's size is in the ``*-paper`` configs."""
+
+    d_model: int = 64  # paper: 128
     n_heads: int = 4
-    d_ff: int = 512
-    dropout: float = 0.1
-    cmt_layers: int = 6  # cross-modality transformer, per agent
-    social_layers: int = 4  # social transformer, over all agents
-    k_modes: int = 20
+    d_ff: int = 256  # paper: 512
+    dropout: float = 0.0  # paper: 0.1
+    cmt_layers: int = 4  # cross-modality transformer, per agent (paper: 6)
+    social_layers: int = 2  # social transformer, over all agents (paper: 4)
+    k_modes: int = 1  # paper: 20; one deterministic mode scores best top-1 at this scale
     modalities: list[str] = field(default_factory=lambda: list(MODALITIES))  # inputs the model accepts
     predict_pose: bool = True  # deterministic 3D pose head for the ego
     num_joints: int = 0  # 0 = the schema's joint count
@@ -110,9 +113,9 @@ class ModelConfig:
     pose_obs_seconds: float = 0.0  # pose tokens over the last N s of observation, 0 = all observed frames
     pose_pred_seconds: float = 1.0  # pose predicted over the first N s of the future, 0 = whole horizon
     pixel_scale: float = 0.01  # 2D boxes and 2D pose (pixels) are multiplied by this
-    cv_anchor: bool = False  # trajectory modes are offsets from the ego's constant-velocity extrapolation
+    cv_anchor: bool = True  # trajectory modes are offsets from the ego's constant-velocity extrapolation
     anchor_time_scale: bool = False  # with cv_anchor: offsets = head output x seconds ahead (a mean-velocity correction)
-    heading_frame: bool = False  # rotate each scene so the ego's last observed step points along +x (train and eval)
+    heading_frame: bool = True  # rotate each scene so the ego's last observed step points along +x (train and eval)
     # 0: one pose query per (future frame, joint), as the paper. N > 0: one query per joint, whose head gives that
     # joint's offsets from its last observed position at N knots evenly spread over the predicted horizon (linear in
     # between, 0 at the last observation): far fewer tokens, and a zero-velocity anchor in either pose_mode
@@ -146,9 +149,9 @@ class TrainConfig:
     setting: str = ""  # frame setting; empty = every setting each dataset has
     train_split: str = "train"
     val_split: str = "val"
-    batch_size: int = 32
-    epochs: int = 60
-    lr: float = 1e-4
+    batch_size: int = 64  # paper: 32
+    epochs: int = 4  # paper: 60 (pre-training), 25-50 (fine-tuning)
+    lr: float = 1e-3  # paper: 1e-4
     lr_drop_fraction: float = 0.8  # lr x lr_drop_factor after this fraction of the steps
     lr_drop_factor: float = 0.1
     grad_clip: float = 1.0
@@ -157,7 +160,7 @@ class TrainConfig:
     pose_mode: str = "displacement"  # "displacement" (per-joint since last obs, as the reference) or "root_relative"
     rotate: bool = False  # random rotation about z in training
     w_traj: float = 1.0
-    w_score: float = 0.1
+    w_score: float = 1.0  # paper: 0.1
     w_pose: float = 1.0
     val_every: int = 1  # epochs
     val_batches: int = 0  # 0 = the whole val split
@@ -256,7 +259,7 @@ class Config:
 
 
 def load_config(path: str | Path | None = None) -> Config:
-    """Load a TOML file, or a shipped config by name ("tiny", "pretrain", ...); None = defaults."""
+    """Load a TOML file, or a shipped config by name ("tiny", "trajnetpp", "pretrain-paper", ...); None = defaults."""
     if path is None:
         return Config()
     p = Path(path)

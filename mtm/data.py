@@ -22,10 +22,11 @@ from torch import Tensor
 
 from unihumotion.reader import ego_transform, heading_angle, nearest_neighbours, rotate_xy, to_frame
 from unihumotion.reader import last_valid as _last_valid
+from unihumotion.schema import model_modalities
 
 from .config import Config, ConfigError
 
-OBS_MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
+OBS_MODALITIES = model_modalities()  # the inputs a window batch can give the model, from the schema
 
 
 @dataclass

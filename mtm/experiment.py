@@ -19,7 +19,10 @@ A recipe is a TOML file (the shipped ones are ``mtm/experiments/NAME.toml``) wit
 ``[[variant]]``
     ``name`` and ``model`` (mtm, lstm, cv or zero-velocity), the ``tasks`` it runs on (empty: all), ``init`` (a
     pre-training, or empty: from scratch), ``config``/``set``/``capped`` over the task's, ``minutes`` (one run's
-    training time at the default budget: its weight in the budget), ``checkpoint`` (best or last), ``seeds`` (0: the
+    training time at the default budget: its weight in the budget), ``steps`` (over the task's ``steps``: one run's
+    optimiser steps at the default budget; with it the run trains exactly that many steps, its minutes giving only
+    its share of ``--minutes`` and no time cap, so that variants compared with each other get equal training on a
+    loaded machine), ``checkpoint`` (best or last), ``seeds`` (0: the
     experiment's), and evaluation inputs ``inputs``, ``pose_noise_std``, ``pose_keep_ratio``, ``windows``. A
     variant with ``model_of = "OTHER"`` trains nothing: it scores OTHER's models under its own evaluation options.
 
@@ -120,6 +123,7 @@ class Task:
     sizes: list[int] = field(default_factory=list)
     scenes: bool = False
     minutes: float = 1.0  # one run's training minutes at the default budget, unless its variant says
+    steps: int = 0  # one run's optimiser steps at the default budget, unless its variant says (0: minutes cap it)
     seeds: int = 0  # 0 = the experiment's, unless its variant says
     optional: bool = False  # skipped (with a line saying so) when OUT lacks its dataset, setting or test split
     eval_scenes: bool = False
@@ -145,6 +149,7 @@ class Variant:
     set: dict[str, Any] = field(default_factory=dict)
     capped: dict[str, Any] = field(default_factory=dict)
     minutes: float = 0.0  # 0 = the task's
+    steps: int = 0  # 0 = the task's
     checkpoint: str = "best"
     seeds: int = 0
     model_of: str = ""
@@ -230,7 +235,7 @@ def _check_recipe(r: Recipe) -> None:
         need(t.windows in WINDOWS, f"{pre}.windows must be one of {', '.join(WINDOWS)}")
         need(t.windows != "hri256" or t.dataset == "h36m", f"{pre}.windows = 'hri256' is Human3.6M's protocol")
         need(t.batch_size >= 1, f"{pre}.batch_size must be >= 1")
-        need(t.minutes >= 0 and t.seeds >= 0, f"{pre}.minutes and {pre}.seeds must be >= 0")
+        need(t.minutes >= 0 and t.seeds >= 0 and t.steps >= 0, f"{pre}.minutes, .steps and .seeds must be >= 0")
         need(t.plot in PLOTS, f"{pre}.plot must be one of {', '.join(PLOTS)}")
         need(bool(t.metrics), f"{pre}.metrics must name at least one result key")
         need(not t.labels or len(t.labels) == len(t.metrics), f"{pre}.labels needs one label per metric")
@@ -258,7 +263,7 @@ def _check_recipe(r: Recipe) -> None:
         need(all(m in MODALITIES for m in v.inputs), f"{pre}: inputs must be among {', '.join(MODALITIES)}")
         need(v.pose_noise_std >= 0 and 0 < v.pose_keep_ratio <= 1,
              f"{pre}: pose_noise_std must be >= 0 and pose_keep_ratio in (0, 1]")
-        need(v.seeds >= 0, f"{pre}: seeds must be >= 0")
+        need(v.seeds >= 0 and v.steps >= 0, f"{pre}: seeds and steps must be >= 0")
         need(not v.init or v.init in r.pretrain, f"{pre}: init {v.init!r} is not a [pretrain.NAME] of this recipe")
         trains = v.model in ("mtm", "lstm") and not v.model_of
         if v.model_of:
@@ -329,6 +334,7 @@ class Unit:
     max_steps: int  # 0 = the config's epochs decide
     spec: dict[str, Any]
     key: str
+    share: float = 0.0  # its minutes in the budget (its time cap, or a step budget's estimated minutes)
 
     @property
     def folder(self) -> str:
@@ -393,7 +399,7 @@ def plan(recipe: Recipe, *, minutes: float | None = None, seeds: int | None = No
     check_name(test_split, "--test-split")
     args = (recipe, seeds, test_split, fingerprint or (lambda names: ""), set(skip_tasks))
     _, units = _build(*args, scale=1.0, quick=False, capped=True)  # the default budget, before scaling
-    default = sum(u.minutes for u in units)
+    default = sum(u.share for u in units)
     total = default if minutes is None else minutes
     scale = total / default if default > 0 else 0.0
     runs, units = _build(*args, scale=scale, quick=quick, capped=total > 0 or quick)
@@ -426,14 +432,15 @@ def _build(r: Recipe, seeds: int | None, test_split: str, fp: Callable[[Sequence
     units: dict[str, Unit] = {}
 
     def unit(label: str, model: str, cfg: Config, datasets: list[str], setting: str, init: Unit | None,
-             mins: float, steps: int) -> Unit:
+             mins: float, steps: int, share: float | None = None) -> Unit:
         cfg.validate(f"{where}: {label}")
         if quick:
             mins, steps = 0.0, QUICK_STEPS
         spec = {"model": model, "config": cfg.to_dict(), "datasets": list(datasets), "setting": setting,
                 "init": init.key if init else None, "minutes": round(mins, 4), "max_steps": steps,
                 "data": fp(datasets)}
-        u = Unit(label, model, cfg, list(datasets), setting, init, mins, steps, spec, _key(spec))
+        u = Unit(label, model, cfg, list(datasets), setting, init, mins, steps, spec, _key(spec),
+                 mins if share is None else share)
         return units.setdefault(u.key, u)
 
     pre_units: dict[str, Unit] = {}
@@ -476,8 +483,12 @@ def _build(r: Recipe, seeds: int | None, test_split: str, fp: Callable[[Sequence
                         tc.seed, tc.subset, tc.subset_seed, tc.subset_scenes = s, n or 0, s, t.scenes
                         if v.model == "lstm":  # trajectory only, one deterministic output
                             cfg.model.modalities, cfg.model.predict_pose, cfg.model.k_modes = ["traj"], False, 1
+                        mins = share = (v.minutes or t.minutes) * scale
+                        steps = max(1, round((v.steps or t.steps) * scale)) if (v.steps or t.steps) and scale else 0
+                        if steps:  # a step budget: the same steps however loaded the machine, no time cap
+                            mins = 0.0
                         u = unit(f"{v.model}-{t.dataset}", v.model, cfg, [t.dataset], t.setting,
-                                 pretrain(v.init) if v.init else None, (v.minutes or t.minutes) * scale, 0)
+                                 pretrain(v.init) if v.init else None, mins, steps, share)
                         todo.append((n, s, u, cfg))
             for n, s, u, cfg in todo:
                 name = ".".join([r.name, tn, v.name] + ([f"n{n}"] if n is not None else [])
@@ -506,8 +517,8 @@ def make_quick_data(folder: str | Path, datasets: Sequence[str]) -> Path:
     """Synthetic raw data for ``datasets`` converted into ``folder/out`` (the ones already there are kept): the
     last sequence is ``test`` and the one before ``val``; Human3.6M holds out S11 as ``test``."""
     import unihumotion
-    from converters.registry import get_converter
     from unihumotion.convert import convert_dataset
+    from unihumotion.converters.registry import get_converter
 
     folder = Path(folder)
     out = folder / "out"

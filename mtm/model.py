@@ -1,26 +1,28 @@
 """Multi-Transmotion: a cross-modality transformer per agent, then a social transformer over the scene.
 
-Reads top to bottom:
-  1. every (agent, modality, frame[, joint]) becomes one token: a modality-specific linear map of its coordinates,
-     plus a bi-directional time encoding on the 50 fps grid, plus a joint-identity embedding (pose) or an
-     agent-identity embedding (trajectory). Future steps are learned query tokens.
-  2. invalid tokens (absent frames, missing joints, missing modalities, masked in pre-training) are dropped and the
-     valid ones are packed per agent, padded to the longest agent with a boolean key mask;
-  3. cross-modality transformer per agent;
-  4. trajectory and 3D-pose tokens of all agents of a scene are packed into one sequence (ego first); social
-     transformer, whose last layer computes only the ego's tokens;
-  5. heads: K trajectory modes + mode scores from the ego's trajectory queries; 3D pose from its pose queries
+Reads top to bottom (``MultiTransmotion.forward`` calls one method per step):
+  1. ``token_validity``: which tokens exist: absent frames, missing joints, missing modalities, the ``inputs``
+     restriction and, in training, the pre-training masks;
+  2. ``agent_tokens``: every (agent, modality, frame[, joint]) is one token slot; future steps are query slots;
+  3. ``cross_modality``: a token is a modality-specific linear map of its coordinates, plus a bi-directional time
+     encoding on the 50 fps grid, plus a joint-identity embedding (pose) or an agent-identity embedding
+     (trajectory). Only the existing tokens are packed per agent (agents bucketed by token count, padded to the
+     bucket's longest with a boolean key mask); cross-modality transformer per agent;
+  4. ``social_transformer``: trajectory and 3D-pose tokens of all agents of a scene in one sequence (ego first);
+     its last layer computes only the ego's tokens;
+  5. ``heads``: K trajectory modes + mode scores from the ego's trajectory queries; 3D pose from its pose queries
      (one per future frame and joint, as the paper; or, with ``model.pose_query_knots``, one per joint giving
      that joint's offsets from its last observed position at a few knots over the horizon).
 
-Shapes: B scenes, A agent slots, R real agents (rows), To/Tp observed/predicted trajectory frames, Tpo/Tpp
-observed/predicted pose frames, J joints, d hidden size, K modes.
+Shapes: B scenes, A agent slots, R real agents (rows), L token slots per agent, To/Tp observed/predicted trajectory
+frames, Tpo/Tpp observed/predicted pose frames, J joints, d hidden size, H heads, K modes.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -68,29 +70,91 @@ def stride(fps: float, max_fps: int) -> int:
     return s
 
 
+def dropout_add(x: Tensor | None, y: Tensor, p: float, training: bool) -> Tensor:
+    """``x + dropout(y)`` (``dropout(y)`` when x is None): inverted dropout, each element kept with probability 1 - p.
+
+    On CPU the keep mask is drawn as 32-bit random integers (two per 64-bit draw of torch's generator) compared
+    with p * 2**32, so the probability is exact to 2**-32, and the scale and the residual sum are one ``addcmul``:
+    about a third of the cost of ``F.dropout``, whose CPU Bernoulli sampler draws element by element and then
+    divides and multiplies in two more passes. Other devices use ``F.dropout``."""
+    if not training or p <= 0.0:
+        return y if x is None else x + y
+    if y.device.type != "cpu":
+        y = F.dropout(y, p, True)
+        return y if x is None else x + y
+    n = y.numel()
+    bits = torch.empty((n + 1) // 2, dtype=torch.int64, device=y.device).random_(-(2**63), None)  # every 64-bit value
+    threshold = min(round(p * 2**32), 2**32 - 1) - 2**31  # int32 r >= threshold with probability 1 - p
+    keep = (bits.view(torch.int32)[:n] >= threshold).view(y.shape)
+    scale = 1.0 / (1.0 - p)
+    return y * keep * scale if x is None else torch.addcmul(x, y, keep, value=scale)
+
+
+def key_mask(key_ok: Tensor) -> Tensor | None:
+    """(N, L) real-key flags -> the (N, 1, 1, L) boolean mask attention broadcasts, or None when every key is real."""
+    return None if bool(key_ok.all()) else key_ok[:, None, None, :]
+
+
 class Block(nn.Module):
-    """Pre-LayerNorm transformer layer on packed sequences with a boolean key mask (True = real token)."""
+    """Pre-LayerNorm transformer layer on packed sequences; padding is a broadcast boolean key mask, never L x L."""
 
     def __init__(self, d: int, n_heads: int, d_ff: int, dropout: float):
         super().__init__()
         self.n_heads, self.dropout = n_heads, dropout
         self.ln1, self.ln2 = nn.LayerNorm(d), nn.LayerNorm(d)
+        # q and kv stay two modules (the checkpoint keys); a full layer runs them as one (d -> 3d) projection
         self.q, self.kv, self.proj = nn.Linear(d, d), nn.Linear(d, 2 * d), nn.Linear(d, d)
         self.mlp = nn.Sequential(nn.Linear(d, d_ff), nn.ReLU(), nn.Linear(d_ff, d))
-        self.drop = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor, key_ok: Tensor, n_query: int | None = None) -> Tensor:
-        # x (N, L, d), key_ok (N, L); with n_query only the first n_query positions are computed -> (N, n_query, d)
+    def forward(self, x: Tensor, mask: Tensor | None, n_query: int | None = None) -> Tensor:
+        # x (N, L, d); mask (N, 1, 1, L) True = real key, or None; with n_query only the first n_query positions
+        # are computed (keys and values from all L) -> (N, n_query, d)
         N, L, d = x.shape
+        H, dh = self.n_heads, d // self.n_heads
         h = self.ln1(x)
-        resid, hq = (x, h) if n_query is None else (x[:, :n_query], h[:, :n_query])
-        q = self.q(hq).view(N, -1, self.n_heads, d // self.n_heads).transpose(1, 2)  # (N, H, Lq, dh)
-        k, v = self.kv(h).view(N, L, 2, self.n_heads, d // self.n_heads).permute(2, 0, 3, 1, 4)  # (N, H, L, dh)
-        mask = None if bool(key_ok.all()) else key_ok[:, None, None, :]  # broadcast, never an L x L tensor
+        if n_query is None:
+            w = torch.cat([self.q.weight, self.kv.weight])  # (3d, d): rows q | k | v
+            qkv = F.linear(h, w, torch.cat([self.q.bias, self.kv.bias]))  # (N, L, 3d)
+            q, k, v = qkv.view(N, L, 3, H, dh).permute(2, 0, 3, 1, 4)  # each (N, H, L, dh)
+        else:
+            x = x[:, :n_query]
+            q = self.q(h[:, :n_query]).view(N, n_query, H, dh).transpose(1, 2)  # (N, H, n_query, dh)
+            k, v = self.kv(h).view(N, L, 2, H, dh).permute(2, 0, 3, 1, 4)  # each (N, H, L, dh)
         # no dropout on attention weights: it would force the slow math kernel (residual dropout only)
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
-        x = resid + self.drop(self.proj(y.transpose(1, 2).reshape(N, -1, d)))
-        return x + self.drop(self.mlp(self.ln2(x)))
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)  # (N, H, Lq, dh)
+        x = dropout_add(x, self.proj(y.transpose(1, 2).reshape(N, -1, d)), self.dropout, self.training)
+        return dropout_add(x, self.mlp(self.ln2(x)), self.dropout, self.training)  # (N, Lq, d)
+
+
+@dataclass
+class AgentTokens:
+    """The token slots of one agent in layout order, and what each real agent (row) has in them."""
+
+    typ: Tensor  # (L,) token type
+    time: Tensor  # (L,) index on the max_fps grid (obs: counting back from the last observation; future: forward)
+    joint: Tensor  # (L,) joint identity: 0..J-1 3D joints, J..2J-1 2D joints, 2J none
+    start: dict[int, int]  # first layout position of each type present
+    feat: Tensor  # (R, L, 18) coordinates, each type in its FEATURE_SLICES columns
+    ok: Tensor  # (R, L) bool: the token exists
+
+
+@dataclass
+class SocialTokens:
+    """Trajectory and 3D-pose tokens out of the cross-modality transformer, one row each."""
+
+    h: Tensor  # (n, d)
+    row: Tensor  # (n,) agent row
+    layout: Tensor  # (n,) layout position
+
+
+@dataclass
+class EgoTokens:
+    """The ego's tokens out of the social transformer."""
+
+    h: Tensor  # (B, n_ego, d)
+    scene: Tensor  # (m,) scene of each ego token
+    pos: Tensor  # (m,) its position in h
+    layout: Tensor  # (m,) its layout position
 
 
 class MultiTransmotion(nn.Module):
@@ -98,25 +162,26 @@ class MultiTransmotion(nn.Module):
         super().__init__()
         cfg = cfg.resolved()
         self.cfg, self.mask = cfg, mask or MaskConfig(enabled=False)
-        self.drop_tokens = True  # False: feed invalid tokens as zeros (the reference's way; for benchmarks only)
         d, J = cfg.d_model, cfg.num_joints
         self.n_obs_grid = math.ceil(cfg.max_obs_seconds * cfg.max_fps)
         self.n_fut_grid = math.ceil(cfg.max_pred_seconds * cfg.max_fps)
         # time tables, one per token type: observed types use an obs table, query types a future table
         sizes = [self.n_fut_grid if t in QUERY_TYPES else self.n_obs_grid for t in range(N_TYPES)]
         self.register_buffer("time_offset", torch.tensor([0] + sizes[:-1]).cumsum(0), persistent=False)
+        self.register_buffer("is_social", torch.isin(torch.arange(N_TYPES), torch.tensor(SOCIAL_TYPES)),
+                             persistent=False)
         self.tokenizer = nn.Linear(N_FEATURES, d, bias=False)  # modality-specific linears, block-structured
         self.type_emb = nn.Embedding(N_TYPES, d)  # their biases; for query types the learned query vector
         self.time_emb = nn.Embedding(sum(sizes), d)
         self.joint_emb = nn.Embedding(2 * J + 1, d, padding_idx=2 * J)  # 3D joints, 2D joints, none
         self.agent_emb = nn.Embedding(cfg.max_agents, d)  # on trajectory tokens only
-        self.emb_drop = nn.Dropout(cfg.dropout)
         self.cmt = nn.ModuleList(Block(d, cfg.n_heads, cfg.d_ff, cfg.dropout) for _ in range(cfg.cmt_layers))
         self.social = nn.ModuleList(Block(d, cfg.n_heads, cfg.d_ff, cfg.dropout) for _ in range(cfg.social_layers))
         self.ln_f = nn.LayerNorm(d)
         self.traj_head = nn.Linear(d, 2 * cfg.k_modes)
         self.score_head = nn.Linear(d, cfg.k_modes)
         self.pose_head = nn.Linear(d, 3 * max(cfg.pose_query_knots, 1))
+        self._layouts: dict[tuple, tuple[Tensor, Tensor, Tensor]] = {}  # (type, time, joint) per frame setting
         self.apply(self._init)
 
     @staticmethod
@@ -129,6 +194,14 @@ class MultiTransmotion(nn.Module):
             nn.init.normal_(m.weight, std=0.02)
             if m.padding_idx is not None:
                 m.weight.data[m.padding_idx].zero_()
+
+    def forward(self, b: Batch, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
+        valid, pose_q = self.token_validity(b, inputs)  # {modality: (B, A, T[, J])}, (B, Tpp, J)
+        rows = self.agent_rows(b)  # (R, 2): (scene, agent), ego rows first within each scene
+        tokens = self.agent_tokens(b, valid, pose_q, rows)  # slots (L,), features (R, L, 18), exists (R, L)
+        social = self.cross_modality(tokens, rows)  # (n, d) trajectory and 3D-pose tokens of every agent
+        ego = self.social_transformer(social, rows, b.size)  # (B, n_ego, d)
+        return self.heads(b, tokens, ego, pose_q)
 
     def positional(self, typ: Tensor, grid: Tensor, joint: Tensor) -> Tensor:
         """What a token carries besides its coordinates: its type (modality bias / learned query), its time on the
@@ -170,152 +243,118 @@ class MultiTransmotion(nn.Module):
                 pose_q &= kept[:, None, :]
         return valid, pose_q
 
-    # ---------------------------------------------------------------- 2. tokens, packed per agent
-    def forward(self, b: Batch, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
-        cfg, d, J = self.cfg, self.cfg.d_model, self.cfg.num_joints
-        B, A = b.agent_mask.shape
-        To, Tp, Tpo, Tpp = b.obs_frames, b.pred_frames, b.pose_obs_frames, b.pose_pred_frames
-        dev = b.agent_mask.device
-        valid, pose_q = self.token_validity(b, inputs)
-        rows = b.agent_mask.nonzero()  # (R, 2): (scene, agent), ego rows first within each scene
-        scene, agent = rows[:, 0], rows[:, 1]
-        R = rows.shape[0]
-        if int(agent.max()) >= cfg.max_agents:
-            raise ValueError(f"{int(agent.max()) + 1} agents in a scene, the model has room for {cfg.max_agents}")
+    def agent_rows(self, b: Batch) -> Tensor:
+        """(R, 2) (scene, agent) of every real agent; the ego (agent 0) first within its scene."""
+        rows = b.agent_mask.nonzero()
+        if rows.shape[0] and int(rows[:, 1].max()) >= self.cfg.max_agents:
+            raise ValueError(f"{int(rows[:, 1].max()) + 1} agents in a scene, the model has room for "
+                             f"{self.cfg.max_agents}")
+        return rows
 
-        # the layout of one agent's tokens: (type, frame, joint) per segment, then feature / validity per row
-        obs_t, fut_t = grid_indices(To, Tp, b.fps, cfg.max_fps)
-        pobs_t, pfut_t = grid_indices(Tpo, Tpp, b.fps, cfg.max_fps)
-        if To and int(obs_t[0]) >= self.n_obs_grid or (Tp and int(fut_t[-1]) >= self.n_fut_grid):
-            raise ValueError(f"{To} observed / {Tp} predicted frames at {b.fps:g} fps exceed the model's time tables "
-                             f"({cfg.max_obs_seconds:g} s / {cfg.max_pred_seconds:g} s)")
-        joints = torch.arange(J)
+    # ---------------------------------------------------------------- 2. token slots per agent
+    def agent_tokens(self, b: Batch, valid: dict[str, Tensor], pose_q: Tensor, rows: Tensor) -> AgentTokens:
+        """Slots in layout order [traj obs | traj queries | 3D box | 2D box | 3D pose obs | 3D pose queries | 2D pose
+        obs] (pose: frame-major, joint-minor), each real agent's coordinates in them and whether it has the token.
+        A segment no agent has a token in (a modality absent, masked whole or left out by ``inputs``) is left out."""
+        cfg, J = self.cfg, self.cfg.num_joints
+        scene, agent = rows[:, 0], rows[:, 1]
+        R, dev = rows.shape[0], b.agent_mask.device
         knots = cfg.pose_query_knots
-        n_pq = min(Tpp, 1) if knots else Tpp  # pose query frames per joint
+        n_pq = min(b.pose_pred_frames, 1) if knots else b.pose_pred_frames  # pose query frames per joint
         # a per-joint query carries its joint's last observed value (the reference's "keep padding"; 0 in the
         # displacement representation, the current posture in the root-relative one)
         q_feat = b.x["pose3d"][:, :, -1:] if knots and "pose3d" in b.x else None
-        segments = [  # (type, time index (n,), joint index (n,), features (R, n, f) or None, valid (R, n))
-            (TRAJ_OBS, obs_t, None, b.x["traj"], valid["traj"]),
-            (TRAJ_QUERY, fut_t, None, None, b.agent_mask.new_ones(B, A, Tp)),
-            (BOX3D, obs_t, None, b.x.get("bbox3d"), valid.get("bbox3d")),
-            (BOX2D, obs_t, None, b.x.get("bbox2d"), valid.get("bbox2d")),
-            (POSE3D_OBS, pobs_t.repeat_interleave(J), joints.repeat(Tpo), b.x.get("pose3d"), valid.get("pose3d")),
-            (POSE3D_QUERY, pfut_t[:n_pq].repeat_interleave(J), joints.repeat(n_pq), q_feat, None),
-            (POSE2D_OBS, pobs_t.repeat_interleave(J), J + joints.repeat(Tpo), b.x.get("pose2d"), valid.get("pose2d")),
+        segments = [  # (type, number of frames, features (B, A, frames[, J], f) or None, valid (R, n) or None)
+            (TRAJ_OBS, b.obs_frames, b.x["traj"], valid["traj"]),
+            (TRAJ_QUERY, b.pred_frames, None, None),
+            (BOX3D, b.obs_frames, b.x.get("bbox3d"), valid.get("bbox3d")),
+            (BOX2D, b.obs_frames, b.x.get("bbox2d"), valid.get("bbox2d")),
+            (POSE3D_OBS, b.pose_obs_frames, b.x.get("pose3d"), valid.get("pose3d")),
+            (POSE3D_QUERY, n_pq, q_feat, None),
+            (POSE2D_OBS, b.pose_obs_frames, b.x.get("pose2d"), valid.get("pose2d")),
         ]
-        types, times, jids, feats, oks = [], [], [], [], []
-        for typ, t, j, x, ok in segments:
-            n = t.numel()
-            if n == 0 or (typ not in (TRAJ_OBS, TRAJ_QUERY, POSE3D_QUERY) and (x is None or ok is None)):
+        kept, start, feats, oks = [], {}, [], []
+        for typ, frames, x, ok in segments:
+            observed = typ in (BOX3D, BOX2D, POSE3D_OBS, POSE2D_OBS)
+            if frames == 0 or (observed and (x is None or ok is None or not bool(ok.any()))):
                 continue
             if typ == POSE3D_QUERY and not bool(pose_q.any()):
                 continue
-            if self.drop_tokens and ok is not None and typ != TRAJ_OBS and not bool(ok.any()):
-                continue  # nothing valid in this segment: skip building it at all
-            types.append(torch.full((n,), typ))
-            times.append(t)
-            jids.append(torch.full((n,), 2 * J) if j is None else j)
+            n = frames * (J if typ >= POSE3D_OBS else 1)
+            kept.append(typ)
+            start[typ] = sum(f.shape[1] for f in feats)
             if x is None:
                 feats.append(torch.zeros(R, n, N_FEATURES, device=dev))
             else:
                 lo, hi = FEATURE_SLICES[POSE3D_OBS if typ == POSE3D_QUERY else typ]
-                f = x[scene, agent].reshape(R, n, hi - lo)
-                feats.append(F.pad(f, (lo, N_FEATURES - hi)))
-            if typ == POSE3D_QUERY:  # ego only
-                ok_r = (agent == 0)[:, None] & pose_q[scene, :n_pq].reshape(R, n)
-            elif ok is None:
-                ok_r = torch.zeros(R, n, dtype=torch.bool, device=dev)
+                feats.append(F.pad(x[scene, agent].reshape(R, n, hi - lo), (lo, N_FEATURES - hi)))
+            if typ == TRAJ_QUERY:
+                oks.append(torch.ones(R, n, dtype=torch.bool, device=dev))
+            elif typ == POSE3D_QUERY:  # ego only
+                oks.append((agent == 0)[:, None] & pose_q[scene, :n_pq].reshape(R, n))
             else:
-                ok_r = ok[scene, agent].reshape(R, n)
-            oks.append(ok_r)
-        typ_l, time_l, joint_l = (torch.cat(v).to(dev) for v in (types, times, jids))  # (L,)
-        feat, ok = torch.cat(feats, 1), torch.cat(oks, 1)  # (R, L, 18), (R, L)
-        if not self.drop_tokens:  # reference behaviour: absent or masked tokens are zeros that still attend
-            feat = feat * ok[..., None]
-            ok = ((typ_l != POSE3D_QUERY)[None, :] | ok) & (feat.new_ones(R, 1) > 0)
+                oks.append(ok[scene, agent].reshape(R, n))
+        typ_l, time_l, joint_l = self._layout(tuple(kept), b, n_pq, dev)
+        return AgentTokens(typ_l, time_l, joint_l, start, torch.cat(feats, 1), torch.cat(oks, 1))
 
-        # pack: valid tokens first (stable, so layout order is kept). Agents are bucketed by token count so that a
-        # trajectory-only neighbour is not padded to the ego's pose length; each bucket is trimmed to its longest.
-        counts = ok.sum(1)
-        is_social = torch.zeros(N_TYPES, dtype=torch.bool, device=dev)
-        is_social[list(SOCIAL_TYPES)] = True
-        toks, tok_rows, tok_layout = [], [], []
-        for rows_b in self._buckets(counts):
-            nb, Lb = rows_b.numel(), int(counts[rows_b].max())
-            order = torch.argsort((~ok[rows_b]).to(torch.int8), dim=1, stable=True)[:, :Lb]  # (nb, Lb) layout positions
-            key_ok = torch.arange(Lb, device=dev)[None, :] < counts[rows_b, None]
-            typ = typ_l[order]
-            f = torch.gather(feat[rows_b], 1, order[..., None].expand(nb, Lb, N_FEATURES))
-            is_traj = ((typ == TRAJ_OBS) | (typ == TRAJ_QUERY))[..., None]
-            h = self.tokenizer(f) + self.positional(typ, time_l[order], joint_l[order]) \
-                + is_traj * self.agent_emb(agent[rows_b])[:, None, :]  # (nb, Lb, d)
-            h = self.emb_drop(h)
-            # ------------------------------------------------------------ 3. cross-modality transformer
+    def _layout(self, kept: tuple[int, ...], b: Batch, n_pq: int, dev: torch.device) -> tuple[Tensor, Tensor, Tensor]:
+        """(type, time, joint) (L,) of the kept segments; they depend only on the frame setting, so they are built
+        once per setting and device and reused."""
+        key = (kept, b.obs_frames, b.pred_frames, b.pose_obs_frames, n_pq, float(b.fps), str(dev))
+        if key not in self._layouts:
+            cfg, J = self.cfg, self.cfg.num_joints
+            obs_t, fut_t = grid_indices(b.obs_frames, b.pred_frames, b.fps, cfg.max_fps)
+            pobs_t, pfut_t = grid_indices(b.pose_obs_frames, n_pq, b.fps, cfg.max_fps)
+            if (b.obs_frames and int(obs_t[0]) >= self.n_obs_grid) or (b.pred_frames and int(fut_t[-1]) >= self.n_fut_grid):
+                raise ValueError(f"{b.obs_frames} observed / {b.pred_frames} predicted frames at {b.fps:g} fps exceed "
+                                 f"the model's time tables ({cfg.max_obs_seconds:g} s / {cfg.max_pred_seconds:g} s)")
+            joints, none = torch.arange(J), 2 * J
+            parts = {  # type -> (time (n,), joint (n,))
+                TRAJ_OBS: (obs_t, torch.full_like(obs_t, none)),
+                TRAJ_QUERY: (fut_t, torch.full_like(fut_t, none)),
+                BOX3D: (obs_t, torch.full_like(obs_t, none)),
+                BOX2D: (obs_t, torch.full_like(obs_t, none)),
+                POSE3D_OBS: (pobs_t.repeat_interleave(J), joints.repeat(b.pose_obs_frames)),
+                POSE3D_QUERY: (pfut_t.repeat_interleave(J), joints.repeat(n_pq)),
+                POSE2D_OBS: (pobs_t.repeat_interleave(J), J + joints.repeat(b.pose_obs_frames)),
+            }
+            typ = torch.cat([torch.full((parts[t][0].numel(),), t) for t in kept])
+            time = torch.cat([parts[t][0] for t in kept])
+            joint = torch.cat([parts[t][1] for t in kept])
+            if len(self._layouts) >= 64:  # a handful of frame settings in practice; never grows without bound
+                self._layouts.clear()
+            self._layouts[key] = (typ.to(dev), time.to(dev), joint.to(dev))
+        return self._layouts[key]
+
+    # ---------------------------------------------------------------- 3. cross-modality transformer, per agent
+    def cross_modality(self, tok: AgentTokens, rows: Tensor) -> SocialTokens:
+        """Embed each agent's existing tokens, packed (existing first, layout order kept) per bucket of agents with
+        similar token counts (a trajectory-only neighbour is not padded to the ego's pose length), run the CMT, and
+        keep the trajectory and 3D-pose tokens."""
+        agent, dev = rows[:, 1], rows.device
+        pos = self.positional(tok.typ, tok.time, tok.joint)  # (L, d), once per layout position
+        is_traj = ((tok.typ == TRAJ_OBS) | (tok.typ == TRAJ_QUERY))[:, None]  # (L, 1)
+        counts = tok.ok.sum(1)  # (R,)
+        hs, tok_rows, layouts = [], [], []
+        for grp in self._buckets(counts):
+            n, Lg = grp.numel(), int(counts[grp].max())
+            order = torch.argsort((~tok.ok[grp]).to(torch.int8), dim=1, stable=True)[:, :Lg]  # (n, Lg) layout pos
+            key_ok = torch.arange(Lg, device=dev)[None, :] < counts[grp, None]  # (n, Lg)
+            f = torch.gather(tok.feat[grp], 1, order[..., None].expand(n, Lg, N_FEATURES))  # (n, Lg, 18)
+            h = self.tokenizer(f) + pos[order] + is_traj[order] * self.agent_emb(agent[grp])[:, None, :]  # (n, Lg, d)
+            h = dropout_add(None, h, self.cfg.dropout, self.training)
+            mask = key_mask(key_ok)
             for blk in self.cmt:
-                h = blk(h, key_ok)
-            social = key_ok & is_social[typ]  # trajectory and 3D-pose tokens go on
-            toks.append(h[social])
-            tok_rows.append(rows_b[:, None].expand(nb, Lb)[social])
-            tok_layout.append(order[social])
-
-        # ---------------------------------------------------------------- 4. social transformer
-        tok, tok_row, tok_layout = torch.cat(toks), torch.cat(tok_rows), torch.cat(tok_layout)
-        key = tok_row * (tok_layout.max() + 1) + tok_layout
-        srt = torch.argsort(key)  # ordered by (scene, agent, layout position): each scene's ego comes first
-        tok, tok_row, tok_layout = tok[srt], tok_row[srt], tok_layout[srt]
-        tok_scene = scene[tok_row]
-        tok_ego = agent[tok_row] == 0
-        per_scene = torch.bincount(tok_scene, minlength=B)
-        start = per_scene.cumsum(0) - per_scene
-        pos = torch.arange(tok.shape[0], device=dev) - start[tok_scene]
-        Ls = int(per_scene.max())
-        s = tok.new_zeros(B, Ls, d)
-        s[tok_scene, pos] = tok
-        s_ok = torch.arange(Ls, device=dev)[None, :] < per_scene[:, None]
-        n_ego = int(torch.bincount(tok_scene[tok_ego], minlength=B).max())
-        for i, blk in enumerate(self.social):
-            s = blk(s, s_ok, n_query=n_ego if i == len(self.social) - 1 else None)
-        s = self.ln_f(s)  # (B, n_ego, d): the ego's tokens only
-
-        # ---------------------------------------------------------------- 5. heads on the ego's query tokens
-        e_scene, e_pos, e_lay = tok_scene[tok_ego], pos[tok_ego], tok_layout[tok_ego]
-        e_typ = typ_l[e_lay]
-        q_traj = e_typ == TRAJ_QUERY
-        step = e_lay[q_traj] - int((typ_l == TRAJ_QUERY).nonzero()[0])
-        traj_h = s.new_zeros(B, Tp, d)
-        traj_h[e_scene[q_traj], step] = s[e_scene[q_traj], e_pos[q_traj]]
-        traj = self.traj_head(traj_h).view(B, Tp, cfg.k_modes, 2)  # (B, Tp, K, 2)
-        if cfg.cv_anchor:  # the modes are offsets from the constant-velocity extrapolation of the ego
-            if cfg.anchor_time_scale:  # ... that grow with the horizon: the head predicts m/s, not m
-                ahead = torch.arange(1, Tp + 1, device=traj.device, dtype=traj.dtype) / b.fps  # (Tp,) seconds
-                traj = traj * ahead[None, :, None, None]
-            traj = traj + constant_velocity(b)[:, :, None, :]
-        scores = self.score_head(traj_h.mean(1))  # (B, K)
-        out = {"traj": traj, "scores": scores}
-        if Tpp > 0:
-            q_pose = e_typ == POSE3D_QUERY
-            has_q = bool((typ_l == POSE3D_QUERY).any())
-            first = int((typ_l == POSE3D_QUERY).nonzero()[0]) if has_q else 0
-            k_idx = e_lay[q_pose] - first  # frame-major, joint-minor
-            if knots:  # per joint: offsets at the knots -> every predicted frame, plus the last observed pose
-                coef = s.new_zeros(B, J, knots, 3)
-                coef[e_scene[q_pose], k_idx] = self.pose_head(s[e_scene[q_pose], e_pos[q_pose]]).view(-1, knots, 3)
-                last = b.x["pose3d"][:, 0, -1] if "pose3d" in b.x else s.new_zeros(B, J, 3)  # zeros where absent
-                pose = torch.einsum("tk,bjkc->btjc", knot_weights(Tpp, knots).to(s), coef) + last[:, None]
-                out["pose"] = pose  # (B, Tpp, J, 3)
-            else:
-                pose = s.new_zeros(B, Tpp * J, 3)
-                pose[e_scene[q_pose], k_idx] = self.pose_head(s[e_scene[q_pose], e_pos[q_pose]])
-                out["pose"] = pose.view(B, Tpp, J, 3)  # (B, Tpp, J, 3)
-            out["pose_valid"] = pose_q  # which joints were predicted
-        return out
+                h = blk(h, mask)
+            social = key_ok & self.is_social[tok.typ[order]]  # trajectory and 3D-pose tokens go on
+            hs.append(h[social])
+            tok_rows.append(grp[:, None].expand(n, Lg)[social])
+            layouts.append(order[social])
+        return SocialTokens(torch.cat(hs), torch.cat(tok_rows), torch.cat(layouts))
 
     def _buckets(self, counts: Tensor) -> list[Tensor]:
         """Row indices grouped by similar token count (sorted; a new group when the count grows past 1.5x the
         group's smallest), so padding inside a group stays small. One group when everything is alike."""
-        if not self.drop_tokens:
-            return [torch.arange(counts.numel(), device=counts.device)]
         srt = torch.argsort(counts)
         c = counts[srt].tolist()
         groups, start = [], 0
@@ -324,6 +363,63 @@ class MultiTransmotion(nn.Module):
                 groups.append(srt[start:i])
                 start = i
         return groups
+
+    # ---------------------------------------------------------------- 4. social transformer, per scene
+    def social_transformer(self, st: SocialTokens, rows: Tensor, B: int) -> EgoTokens:
+        """One sequence per scene, ordered by (agent, layout position) so that its ego's tokens come first; the last
+        layer computes only those (keys and values from the whole scene)."""
+        scene, agent, dev = rows[:, 0], rows[:, 1], rows.device
+        srt = torch.argsort(st.row * (st.layout.max() + 1) + st.layout)  # by (scene, agent, layout position)
+        h, row, layout = st.h[srt], st.row[srt], st.layout[srt]
+        tok_scene = scene[row]
+        per_scene = torch.bincount(tok_scene, minlength=B)  # (B,)
+        pos = torch.arange(h.shape[0], device=dev) - (per_scene.cumsum(0) - per_scene)[tok_scene]  # place in scene
+        Ls = int(per_scene.max())
+        s = h.new_zeros(B, Ls, h.shape[1])
+        s[tok_scene, pos] = h  # (B, Ls, d)
+        mask = key_mask(torch.arange(Ls, device=dev)[None, :] < per_scene[:, None])
+        ego = agent[row] == 0
+        n_ego = int(torch.bincount(tok_scene[ego], minlength=B).max())
+        for i, blk in enumerate(self.social):
+            s = blk(s, mask, n_query=n_ego if i == len(self.social) - 1 else None)
+        return EgoTokens(self.ln_f(s), tok_scene[ego], pos[ego], layout[ego])  # (B, n_ego, d)
+
+    # ---------------------------------------------------------------- 5. heads on the ego's query tokens
+    def heads(self, b: Batch, tok: AgentTokens, ego: EgoTokens, pose_q: Tensor) -> dict[str, Tensor]:
+        """{"traj": (B, Tp, K, 2), "scores": (B, K)}, plus "pose" (B, Tpp, J, 3) and "pose_valid" (B, Tpp, J)."""
+        out = self._trajectory(b, tok, ego)
+        if b.pose_pred_frames > 0:
+            out["pose"] = self._pose(b, tok, ego)
+            out["pose_valid"] = pose_q  # which joints were predicted
+        return out
+
+    def _trajectory(self, b: Batch, tok: AgentTokens, ego: EgoTokens) -> dict[str, Tensor]:
+        cfg, B, Tp = self.cfg, b.size, b.pred_frames
+        q = tok.typ[ego.layout] == TRAJ_QUERY
+        step = ego.layout[q] - tok.start.get(TRAJ_QUERY, 0)
+        traj_h = ego.h.new_zeros(B, Tp, ego.h.shape[-1])
+        traj_h[ego.scene[q], step] = ego.h[ego.scene[q], ego.pos[q]]  # (B, Tp, d)
+        traj = self.traj_head(traj_h).view(B, Tp, cfg.k_modes, 2)  # (B, Tp, K, 2)
+        if cfg.cv_anchor:  # the modes are offsets from the constant-velocity extrapolation of the ego
+            if cfg.anchor_time_scale:  # ... that grow with the horizon: the head predicts m/s, not m
+                ahead = torch.arange(1, Tp + 1, device=traj.device, dtype=traj.dtype) / b.fps  # (Tp,) seconds
+                traj = traj * ahead[None, :, None, None]
+            traj = traj + constant_velocity(b)[:, :, None, :]
+        return {"traj": traj, "scores": self.score_head(traj_h.mean(1))}  # scores (B, K)
+
+    def _pose(self, b: Batch, tok: AgentTokens, ego: EgoTokens) -> Tensor:
+        B, Tpp, J, knots = b.size, b.pose_pred_frames, self.cfg.num_joints, self.cfg.pose_query_knots
+        q = tok.typ[ego.layout] == POSE3D_QUERY
+        k_idx = ego.layout[q] - tok.start.get(POSE3D_QUERY, 0)  # frame-major, joint-minor
+        h = ego.h[ego.scene[q], ego.pos[q]]  # (m, d)
+        if knots:  # per joint: offsets at the knots -> every predicted frame, plus the last observed pose
+            coef = ego.h.new_zeros(B, J, knots, 3)
+            coef[ego.scene[q], k_idx] = self.pose_head(h).view(-1, knots, 3)
+            last = b.x["pose3d"][:, 0, -1] if "pose3d" in b.x else ego.h.new_zeros(B, J, 3)  # zeros where absent
+            return torch.einsum("tk,bjkc->btjc", knot_weights(Tpp, knots).to(ego.h), coef) + last[:, None]
+        pose = ego.h.new_zeros(B, Tpp * J, 3)
+        pose[ego.scene[q], k_idx] = self.pose_head(h)
+        return pose.view(B, Tpp, J, 3)
 
     def num_params(self) -> int:
         return sum(p.numel() for p in self.parameters())

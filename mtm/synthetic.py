@@ -81,8 +81,8 @@ def make_synthetic_out(out: str | Path, dataset: str = "trajnetpp", size: int = 
                        **synth: Any) -> Path:
     """Demo data on disk: the converter's synthetic raw tree, converted into ``out`` with the last sequence held
     out as ``test`` and the one before as ``val`` (when there are enough). Uses the project's converters."""
-    from converters.registry import get_converter
     from unihumotion.convert import convert_dataset
+    from unihumotion.converters.registry import get_converter
 
     out = Path(out)
     raw = out.parent / f"{out.name}_raw_{dataset}"

@@ -12,6 +12,7 @@ import os
 import random
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -74,168 +75,242 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
     out = Path(out_dir)
     check_writable_folder(out)
     t = cfg.train
-    datasets = list(datasets) or t.datasets
-    setting = setting or t.setting
-    max_steps = max_steps or t.max_steps
-    max_minutes = max_minutes or t.max_minutes
+    datasets, setting = list(datasets) or t.datasets, setting or t.setting
+    max_steps, max_minutes = max_steps or t.max_steps, max_minutes or t.max_minutes
     if t.weights and list(datasets) != list(t.datasets):
         raise ConfigError("train.weights are given per train.datasets; --datasets must then match them")
-    last_path = out / "last.pt"
-    ck = None
-    if resume:
-        if not last_path.is_file():
-            raise ConfigError(f"--resume: no {last_path} to resume from")
-        ck = load_checkpoint(last_path)
-        gone = [k for k in RESUME_KEYS if k not in ck]
-        if gone:
-            raise ConfigError(f"not a training checkpoint to resume from: no {gone[0]!r}", last_path)
-        counts_ok = all(type(ck[k]) is int and ck[k] >= 0 for k in ("step", "epoch", "pos", "total_steps"))
-        if not (counts_ok and isinstance(ck["best_val"], (int, float)) and isinstance(ck["setting"], str)
-                and isinstance(ck["datasets"], list) and all(isinstance(d, str) for d in ck["datasets"])):
-            raise ConfigError("not a training checkpoint to resume from: step, epoch, pos, total_steps, best_val, "
-                              "setting or datasets of the wrong type", last_path)
-        cfg = Config.from_dict(ck["config"], where=f"{last_path} config")
-        t = cfg.train
+    ck = _resume_checkpoint(out / "last.pt") if resume else None
+    if ck is not None:  # the run goes on with its own config, datasets and setting
+        cfg = Config.from_dict(ck["config"], where=f"{out / 'last.pt'} config")
         datasets, setting = ck["datasets"], ck["setting"]
     init_ck = load_checkpoint(init) if init is not None and ck is None else None
     rank, world, device = _dist_setup()
-    torch.manual_seed(t.seed)  # the same initial weights on every rank and every run
-    model = (build(cfg) if build is not None else MultiTransmotion(cfg.model, cfg.mask)).to(device)
-    if ck is not None:
-        check_state(model, ck["model"], last_path)  # strict, and before any data is read
+    model = _build_model(cfg, device, build, ck, out / "last.pt")
     if init_ck is not None:
         missing, unexpected = load_init(model, init_ck, where=init)
         if rank == 0:
             log(f"init from {init}: {len(missing)} missing keys{': ' + ', '.join(missing) if missing else ''}; "
                 f"{len(unexpected)} unexpected keys{': ' + ', '.join(unexpected) if unexpected else ''}")
+    run = _Run(cfg, model, _TrainData.open(data, cfg, datasets, setting, verify), out, (rank, world, device),
+               max_steps, ck, datasets, setting)
+    if rank == 0:
+        run.start(fresh=ck is None, log=log)
+    if not run.loop(max_minutes, stop_after, progress):  # ended early by stop_after (a simulated kill)
+        return {"step": run.step, "stopped": True}
+    return run.finish()
 
-    ds = open_data(data, verify)
-    sources = subset_sources(open_sources(ds, t.train_split, datasets, setting, scenes=t.subset_scenes), t.subset,
-                             t.subset_seed)
-    if not sources:
-        raise ConfigError(f"no {t.train_split!r} windows in {data}" + (f" for setting {setting!r}" if setting else "")
-                          + (f" of {', '.join(datasets)}" if datasets else ""))
-    val_sources = open_sources(ds, t.val_split, [s.dataset for s in sources], setting)
-    val_sources = [v for v in val_sources if any(v.setting == s.setting and v.dataset == s.dataset for s in sources)]
-    frame_settings = {s.setting: {**s.windows.setting.to_dict()} if hasattr(s.windows, "setting") and
-                      hasattr(s.windows.setting, "to_dict") else {} for s in sources}
 
-    opt = torch.optim.Adam(model.parameters(), lr=t.lr)
-    weights = _source_weights(sources, cfg)
-    if sum(weights) <= 0:
-        raise ConfigError(f"train.weights give 0 to every dataset with {t.train_split!r} windows: "
-                          f"{', '.join(s.name for s in sources)}")
-    plan = BatchPlan([len(s) for s in sources], t.batch_size, t.seed, weights, rank, world)
-    steps_per_epoch = len(plan)
-    total = t.epochs * steps_per_epoch
-    if max_steps:
-        total = min(total, max_steps)
-    step, epoch, pos, best = 0, 0, 0, math.inf
+def _resume_checkpoint(last_path: Path) -> dict[str, Any]:
+    """The run's last.pt, checked to be a training checkpoint (every resume key, of the right type)."""
+    if not last_path.is_file():
+        raise ConfigError(f"--resume: no {last_path} to resume from")
+    ck = load_checkpoint(last_path)
+    gone = [k for k in RESUME_KEYS if k not in ck]
+    if gone:
+        raise ConfigError(f"not a training checkpoint to resume from: no {gone[0]!r}", last_path)
+    counts_ok = all(type(ck[k]) is int and ck[k] >= 0 for k in ("step", "epoch", "pos", "total_steps"))
+    if not (counts_ok and isinstance(ck["best_val"], (int, float)) and isinstance(ck["setting"], str)
+            and isinstance(ck["datasets"], list) and all(isinstance(d, str) for d in ck["datasets"])):
+        raise ConfigError("not a training checkpoint to resume from: step, epoch, pos, total_steps, best_val, "
+                          "setting or datasets of the wrong type", last_path)
+    return ck
+
+
+def _build_model(cfg: Config, device: torch.device, build: Callable[[Config], torch.nn.Module] | None,
+                 ck: dict[str, Any] | None, last_path: Path) -> torch.nn.Module:
+    """The model, with the same initial weights on every rank and every run; a resumed run's weights are checked
+    to fit it (strict) before any data is read, and loaded later with the optimiser state."""
+    torch.manual_seed(cfg.train.seed)
+    model = (build(cfg) if build is not None else MultiTransmotion(cfg.model, cfg.mask)).to(device)
     if ck is not None:
-        model.load_state_dict(ck["model"])
+        check_state(model, ck["model"], last_path)
+    return model
+
+
+@dataclass
+class _TrainData:
+    """The training sources (one per dataset and frame setting), their sampling weights and the matching val sources."""
+
+    sources: list[Source]
+    weights: list[float]
+    val_sources: list[Source]
+    frame_settings: dict[str, dict[str, Any]]
+
+    @classmethod
+    def open(cls, data: str | Path, cfg: Config, datasets: Sequence[str], setting: str, verify: bool) -> _TrainData:
+        t = cfg.train
+        ds = open_data(data, verify)
+        sources = subset_sources(open_sources(ds, t.train_split, datasets, setting, scenes=t.subset_scenes), t.subset,
+                                 t.subset_seed)
+        if not sources:
+            raise ConfigError(f"no {t.train_split!r} windows in {data}" + (f" for setting {setting!r}" if setting else "")
+                              + (f" of {', '.join(datasets)}" if datasets else ""))
+        val_sources = open_sources(ds, t.val_split, [s.dataset for s in sources], setting)
+        val_sources = [v for v in val_sources if any(v.setting == s.setting and v.dataset == s.dataset for s in sources)]
+        frame_settings = {s.setting: {**s.windows.setting.to_dict()} if hasattr(s.windows, "setting") and
+                          hasattr(s.windows.setting, "to_dict") else {} for s in sources}
+        weights = _source_weights(sources, cfg)
+        if sum(weights) <= 0:
+            raise ConfigError(f"train.weights give 0 to every dataset with {t.train_split!r} windows: "
+                              f"{', '.join(s.name for s in sources)}")
+        return cls(sources, weights, val_sources, frame_settings)
+
+
+class _Run:
+    """One training run: model, optimiser, batch plan and position in the schedule (step, epoch, position in the
+    epoch, best val score, lr drop step), and the steps that move them. A checkpoint is exactly this state."""
+
+    def __init__(self, cfg: Config, model: torch.nn.Module, data: _TrainData, out: Path,
+                 dist_: tuple[int, int, torch.device], max_steps: int, ck: dict[str, Any] | None,
+                 datasets: Sequence[str], setting: str):
+        self.cfg, self.t, self.model, self.data, self.out = cfg, cfg.train, model, data, out
+        self.rank, self.world, self.device = dist_
+        t = self.t
+        self.opt = torch.optim.Adam(model.parameters(), lr=t.lr)
+        self.plan = BatchPlan([len(s) for s in data.sources], t.batch_size, t.seed, data.weights, self.rank, self.world)
+        self.total = t.epochs * len(self.plan)
+        if max_steps:
+            self.total = min(self.total, max_steps)
+        self.step, self.epoch, self.pos, self.best = 0, 0, 0, math.inf
+        if ck is not None:
+            self._restore(ck)
+        self.drop_at = int(t.lr_drop_fraction * self.total)
+        if ck is not None and ck.get("lr_drop_step") is not None:
+            self.drop_at = min(self.drop_at, int(ck["lr_drop_step"]))
+        self.ddp = self.world > 1  # wrapped once the weights are final: DDP broadcasts rank 0's at construction
+        self.net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if self.ddp else model
+        self.meta = {"datasets": [s.dataset for s in data.sources], "setting": setting,
+                     "sources": [s.name for s in data.sources], "frame_settings": data.frame_settings,
+                     "schema_version": get_schema().version}
+        self.datasets_arg = list(datasets)  # as asked (empty = every dataset): what a resumed run asks again
+
+    def _restore(self, ck: dict[str, Any]) -> None:
+        self.model.load_state_dict(ck["model"])
         try:
-            opt.load_state_dict(ck["optimizer"])
+            self.opt.load_state_dict(ck["optimizer"])
             set_rng_state(ck["rng"])
         except (ValueError, KeyError, TypeError, RuntimeError) as e:  # a hand-edited or foreign checkpoint
             raise ConfigError(f"optimiser or RNG state does not fit the model: {type(e).__name__}: "
-                              f"{str(e).splitlines()[0] if str(e) else ''}", last_path) from None
-        step, epoch, pos, best, total = ck["step"], ck["epoch"], ck["pos"], ck["best_val"], ck["total_steps"]
-    drop_at = int(t.lr_drop_fraction * total)
-    if ck is not None and ck.get("lr_drop_step") is not None:
-        drop_at = min(drop_at, int(ck["lr_drop_step"]))
-    ddp = world > 1
-    net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if ddp else model
-    meta = {"datasets": [s.dataset for s in sources], "setting": setting, "sources": [s.name for s in sources],
-            "frame_settings": frame_settings, "schema_version": get_schema().version}
-    datasets_arg = list(datasets)
+                              f"{str(e).splitlines()[0] if str(e) else ''}", self.out / "last.pt") from None
+        self.step, self.epoch, self.pos, self.best = ck["step"], ck["epoch"], ck["pos"], ck["best_val"]
+        self.total = ck["total_steps"]
 
-    def checkpoint(path: Path) -> None:
-        if rank == 0:
-            save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "config": cfg.to_dict(),
-                         "step": step, "epoch": epoch, "pos": pos, "best_val": best, "total_steps": total,
-                         "rng": rng_state(), "world_size": world, **meta, "datasets": datasets_arg,
-                         "lr_drop_step": drop_at}, path)
+    # ---------------------------------------------------------------- files (rank 0 only)
+    def checkpoint(self, path: Path) -> None:
+        if self.rank == 0:
+            save_atomic({"model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
+                         "config": self.cfg.to_dict(), "step": self.step, "epoch": self.epoch, "pos": self.pos,
+                         "best_val": self.best, "total_steps": self.total, "rng": rng_state(),
+                         "world_size": self.world, **self.meta, "datasets": self.datasets_arg,
+                         "lr_drop_step": self.drop_at}, path)
 
-    def logline(rec: dict[str, Any]) -> None:
-        if rank == 0:
-            with writing(out / "metrics.jsonl"), open(out / "metrics.jsonl", "a") as f:
+    def logline(self, rec: dict[str, Any]) -> None:
+        if self.rank == 0:
+            with writing(self.out / "metrics.jsonl"), open(self.out / "metrics.jsonl", "a") as f:
                 f.write(dumps(rec, indent=None) + "\n")  # strict JSON: a non-finite value is null
 
-    if rank == 0:
-        with writing(out):
-            out.mkdir(parents=True, exist_ok=True)
-        if ck is None:
-            with writing(out / "metrics.jsonl"):
-                (out / "metrics.jsonl").write_text("")
-            log(f"training {model.num_params():,} parameters on {', '.join(s.name + f' ({len(s)})' for s in sources)}; "
-                f"{steps_per_epoch} steps/epoch, {total} steps, world {world}, device {device}")
-    bar = progress_bar(total, "training", progress if rank == 0 else False, unit="step", initial=step)
-    t0 = time.time()
-    stopped = False
-    while step < total and not stopped:
-        plan.set_epoch(epoch)
-        todo = plan.batches()
-        model.train()
-        while pos < len(todo) and step < total:
-            rng = _seed_step(t.seed, step, rank)
-            if max_minutes and world == 1 and step < drop_at and time.time() - t0 > 60 * max_minutes * t.lr_drop_fraction:
-                drop_at = step  # the time cap binds first: drop the lr at the same fraction of the minutes
-            lr = t.lr * (t.lr_drop_factor if step >= drop_at else 1.0)
-            for g in opt.param_groups:
-                g["lr"] = lr
-            si, idx = todo[pos]
-            b = load_batch(sources[si], idx, cfg, train=True, rng=rng).to(device)
-            outp = net(b)
-            loss, parts = compute_loss(outp, b, t)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), t.grad_clip)
-            opt.step()
-            step, pos = step + 1, pos + 1
-            if step % t.log_every == 0 or step == total:
-                logline({"step": step, "epoch": epoch, "lr": lr, "source": sources[si].name, **parts,
-                         "grad_norm": float(gnorm), "time": round(time.time() - t0, 3)})
-            bar.update(1, f"loss {parts['loss']:.4f}")
-            time_up = bool(max_minutes) and (time.time() - t0) > 60 * max_minutes
-            if ddp and max_minutes:
-                flag = torch.tensor([1.0 if time_up else 0.0], device=device)
-                dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-                time_up = bool(flag.item() > 0)
-            if time_up:
-                stopped = True
-                break
-            if stop_after and step >= stop_after:
-                bar.close()
-                checkpoint(last_path)
-                return {"step": step, "stopped": True}
-            if t.save_every and step % t.save_every == 0:
-                checkpoint(last_path)
-        end_of_epoch = pos >= len(todo)
-        if end_of_epoch:
-            epoch, pos = epoch + 1, 0
-        if (end_of_epoch and epoch % t.val_every == 0) or step >= total or stopped:
-            if val_sources and rank == 0:
-                res = [evaluate_source(model, v, cfg, batch_size=t.batch_size, max_batches=t.val_batches, device=device)
-                       for v in val_sources]
-                score = val_score(res)
-                logline({"step": step, "epoch": epoch, "split": t.val_split, "val_score": score,
-                         "results": [{k: r.get(k) for k in ("dataset", "setting", "samples", "ade", "fde", "min_ade",
-                                                            "min_fde", "mpjpe")} for r in res]})
-                if score < best:
-                    best = score
-                    checkpoint(out / "best.pt")
-            elif not val_sources:
-                checkpoint(out / "best.pt")  # no val split: the latest weights are the ones to use
-            if ddp:
-                dist.barrier()
-        checkpoint(last_path)
-    bar.close()
-    summary = {"step": step, "epoch": epoch, "best_val": best if math.isfinite(best) else None,
-               "minutes": (time.time() - t0) / 60,
-               "stopped_by_time": stopped, "out": str(out)}
-    if rank == 0:
-        logline({"summary": summary})
-    if ddp:
-        dist.barrier()
-        dist.destroy_process_group()
-    return summary
+    def start(self, fresh: bool, log: Any) -> None:
+        """The output folder; a fresh run also empties metrics.jsonl and says what it trains on."""
+        with writing(self.out):
+            self.out.mkdir(parents=True, exist_ok=True)
+        if fresh:
+            with writing(self.out / "metrics.jsonl"):
+                (self.out / "metrics.jsonl").write_text("")
+            log(f"training {self.model.num_params():,} parameters on "
+                f"{', '.join(s.name + f' ({len(s)})' for s in self.data.sources)}; {len(self.plan)} steps/epoch, "
+                f"{self.total} steps, world {self.world}, device {self.device}")
+
+    # ---------------------------------------------------------------- the schedule
+    def loop(self, max_minutes: float, stop_after: int, progress: bool | None) -> bool:
+        """Epochs of steps until the schedule or the time cap ends; validation at the end of each val_every-th
+        epoch and at the end; last.pt after each. False when ``stop_after`` ended it early (last.pt written)."""
+        t = self.t
+        bar = progress_bar(self.total, "training", progress if self.rank == 0 else False, unit="step",
+                           initial=self.step)
+        t0 = time.time()
+        self.stopped = False  # by the time cap
+        while self.step < self.total and not self.stopped:
+            self.plan.set_epoch(self.epoch)
+            todo = self.plan.batches()
+            self.model.train()
+            while self.pos < len(todo) and self.step < self.total:
+                if (max_minutes and self.world == 1 and self.step < self.drop_at
+                        and time.time() - t0 > 60 * max_minutes * t.lr_drop_fraction):
+                    self.drop_at = self.step  # the time cap binds first: drop the lr at the same fraction of the minutes
+                si, idx = todo[self.pos]
+                parts = self.train_step(si, idx)
+                self.step, self.pos = self.step + 1, self.pos + 1
+                if self.step % t.log_every == 0 or self.step == self.total:
+                    self.logline({"step": self.step, "epoch": self.epoch, **parts, "time": round(time.time() - t0, 3)})
+                bar.update(1, f"loss {parts['loss']:.4f}")
+                if self._time_up(t0, max_minutes):
+                    self.stopped = True
+                    break
+                if stop_after and self.step >= stop_after:
+                    bar.close()
+                    self.checkpoint(self.out / "last.pt")
+                    return False
+                if t.save_every and self.step % t.save_every == 0:
+                    self.checkpoint(self.out / "last.pt")
+            end_of_epoch = self.pos >= len(todo)
+            if end_of_epoch:
+                self.epoch, self.pos = self.epoch + 1, 0
+            if (end_of_epoch and self.epoch % t.val_every == 0) or self.step >= self.total or self.stopped:
+                self.validate()
+            self.checkpoint(self.out / "last.pt")
+        bar.close()
+        self.minutes = (time.time() - t0) / 60
+        return True
+
+    def train_step(self, si: int, idx: Any) -> dict[str, Any]:
+        """One optimiser step on batch ``idx`` of source ``si``; masks, dropout and rotations are seeded from
+        (seed, step, rank), so a resumed run repeats the uninterrupted one. Returns the log record's fields."""
+        t = self.t
+        rng = _seed_step(t.seed, self.step, self.rank)
+        lr = t.lr * (t.lr_drop_factor if self.step >= self.drop_at else 1.0)
+        for g in self.opt.param_groups:
+            g["lr"] = lr
+        b = load_batch(self.data.sources[si], idx, self.cfg, train=True, rng=rng).to(self.device)
+        loss, parts = compute_loss(self.net(b), b, t)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), t.grad_clip)
+        self.opt.step()
+        return {"lr": lr, "source": self.data.sources[si].name, **parts, "grad_norm": float(gnorm)}
+
+    def _time_up(self, t0: float, max_minutes: float) -> bool:
+        """Past the time cap; under DDP every rank stops at the same step (the first rank past it decides)."""
+        up = bool(max_minutes) and (time.time() - t0) > 60 * max_minutes
+        if self.ddp and max_minutes:
+            flag = torch.tensor([1.0 if up else 0.0], device=self.device)
+            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+            up = bool(flag.item() > 0)
+        return up
+
+    def validate(self) -> None:
+        """Score the val sources (rank 0) and keep best.pt; without a val split the latest weights are best.pt."""
+        if self.data.val_sources and self.rank == 0:
+            t = self.t
+            res = [evaluate_source(self.model, v, self.cfg, batch_size=t.batch_size, max_batches=t.val_batches,
+                                   device=self.device) for v in self.data.val_sources]
+            score = val_score(res)
+            self.logline({"step": self.step, "epoch": self.epoch, "split": t.val_split, "val_score": score,
+                          "results": [{k: r.get(k) for k in ("dataset", "setting", "samples", "ade", "fde", "min_ade",
+                                                             "min_fde", "mpjpe")} for r in res]})
+            if score < self.best:
+                self.best = score
+                self.checkpoint(self.out / "best.pt")
+        elif not self.data.val_sources:
+            self.checkpoint(self.out / "best.pt")
+        if self.ddp:
+            dist.barrier()
+
+    def finish(self) -> dict[str, Any]:
+        """The summary (also the last line of metrics.jsonl); under DDP, the process group is closed."""
+        summary = {"step": self.step, "epoch": self.epoch, "best_val": self.best if math.isfinite(self.best) else None,
+                   "minutes": self.minutes, "stopped_by_time": self.stopped, "out": str(self.out)}
+        self.logline({"summary": summary})
+        if self.ddp:
+            dist.barrier()
+            dist.destroy_process_group()
+        return summary

@@ -23,8 +23,8 @@ def sample_data() -> Path:
 
 
 def convert(work: Path) -> Path:
-    from converters.registry import get_converter
     from unihumotion.convert import convert_dataset
+    from unihumotion.converters.registry import get_converter
 
     out = work / "out"
     if out.exists():

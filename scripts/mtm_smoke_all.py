@@ -12,8 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from converters.registry import available
 from mtm.synthetic import make_synthetic_out
+from unihumotion.converters.registry import available
 
 
 def main() -> None:

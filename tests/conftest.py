@@ -80,7 +80,7 @@ def tree_bytes(root: Path) -> dict[str, bytes]:
 
 def synthesize_each(root: Path, synth: dict[str, dict], seed: int) -> dict[str, Path]:
     """Each converter's synthetic raw tree (``Converter.synthesize(root / name, seed=seed, **synth[name])``)."""
-    from converters.registry import get_converter
+    from unihumotion.converters.registry import get_converter
 
     for name, kw in synth.items():
         get_converter(name).synthesize(root / name, seed=seed, **kw)
@@ -102,8 +102,8 @@ def trajnet_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def jta_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Synthetic JTA converted: every modality, pose included."""
-    from converters.registry import get_converter
     from unihumotion.convert import convert_dataset
+    from unihumotion.converters.registry import get_converter
 
     root = tmp_path_factory.mktemp("jta")
     get_converter("jta").synthesize(root / "raw", seed=1, size=1, frames=240, people=3)

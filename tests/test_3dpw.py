@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from converters.registry import get_converter
-from converters.threedpw import ThreeDpwConverter
 from unihumotion import kinematics as K
+from unihumotion.converters.registry import get_converter
+from unihumotion.converters.threedpw import ThreeDpwConverter
 from unihumotion.errors import FormatError
 from unihumotion.safe_pickle import safe_load
 from unihumotion.schema import get_schema

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 import unihumotion
-from converters.registry import BUILTIN, get_converter
 from unihumotion.convert import convert_dataset, write_synth_marker
+from unihumotion.converters.registry import BUILTIN, get_converter
 from unihumotion.schema import get_schema
 from unihumotion.stats import compute_stats, render_stats, table1
 from unihumotion.validate import validate

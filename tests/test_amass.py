@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from converters.amass import AmassConverter, split_of
-from converters.registry import get_converter
 from unihumotion import kinematics as K
+from unihumotion.converters.amass import AmassConverter, split_of
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.joints import mapped_joints
 from unihumotion.schema import get_schema

@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from converters.base import Converter, SequenceRef
-from converters.registry import get_converter
 from unihumotion.convert import convert_dataset
+from unihumotion.converters.base import Converter, SequenceRef
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import UnihumotionError
 from unihumotion.schema import get_schema
 from unihumotion.sequence import AgentTrack, Sequence

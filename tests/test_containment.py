@@ -14,10 +14,13 @@ from pathlib import Path
 import pytest
 
 import unihumotion
-from converters.registry import get_converter
-from unihumotion.convert import convert_dataset, merge_outputs, rebuild_windows, reformat_output
+from unihumotion.convert import convert_dataset
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import UnihumotionError
 from unihumotion.manifest import Manifest
+from unihumotion.merge import merge_outputs
+from unihumotion.reformat import reformat_output
+from unihumotion.rewindow import rebuild_windows
 from unihumotion.validate import validate
 
 from .conftest import one_error_line, run_cli, tree_bytes

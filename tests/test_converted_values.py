@@ -20,8 +20,8 @@ import pyarrow as pa
 import pytest
 
 import unihumotion
-from converters.registry import get_converter
 from unihumotion.convert import convert_dataset
+from unihumotion.converters.registry import get_converter
 from unihumotion.joints import convention, from_unified
 from unihumotion.schema import get_schema
 
@@ -238,7 +238,7 @@ def test_jta_camera_axes_pixels_and_visibility(tmp_path: Path) -> None:
 
 def test_h36m_expmap_root_path(tmp_path: Path) -> None:
     """The generator knows where the root walks (unified world, z up); the expmap file only holds deltas."""
-    from converters.h36m import synthetic_walk, write_expmap
+    from unihumotion.converters.h36m import synthetic_walk, write_expmap
 
     raw = tmp_path / "raw"
     rng = np.random.default_rng(11)
@@ -298,7 +298,7 @@ def test_3dpw_y_up_joints_and_projection(tmp_path: Path) -> None:
 
 
 def test_every_builtin_converter_has_a_value_test() -> None:
-    from converters.registry import BUILTIN
+    from unihumotion.converters.registry import BUILTIN
 
     prefixes = {"trajnetpp": "trajnetpp", "eth_ucy": "eth_", "nba": "nba", "jrdb_pose": "jrdb_pose", "jta": "jta",
                 "h36m": "h36m", "amass": "amass", "3dpw": "3dpw"}

@@ -13,8 +13,8 @@ import pyarrow as pa
 import pytest
 
 import unihumotion
-from converters.registry import BUILTIN, get_converter
 from unihumotion.convert import convert_dataset
+from unihumotion.converters.registry import BUILTIN, get_converter
 from unihumotion.sequence import AgentTrack, Sequence
 from unihumotion.shards import TrackShardWriter, h5_group_name, read_dense_h5, read_track_shard
 from unihumotion.tables import sequence_table

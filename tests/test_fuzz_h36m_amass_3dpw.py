@@ -10,10 +10,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from converters.amass import AmassConverter
-from converters.base import SequenceRef
-from converters.h36m import H36mConverter
-from converters.threedpw import ThreeDpwConverter
+from unihumotion.converters.amass import AmassConverter
+from unihumotion.converters.base import SequenceRef
+from unihumotion.converters.h36m import H36mConverter
+from unihumotion.converters.threedpw import ThreeDpwConverter
 from unihumotion.errors import UnihumotionError
 
 FAST = settings(max_examples=70, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

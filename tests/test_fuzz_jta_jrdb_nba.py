@@ -16,9 +16,9 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from converters.jrdb_pose import BOX2D_DIR, BOX3D_DIR, POSE_DIR, JrdbPoseConverter
-from converters.jta import JtaConverter
-from converters.nba import NbaConverter
+from unihumotion.converters.jrdb_pose import BOX2D_DIR, BOX3D_DIR, POSE_DIR, JrdbPoseConverter
+from unihumotion.converters.jta import JtaConverter
+from unihumotion.converters.nba import NbaConverter
 from unihumotion.errors import UnihumotionError
 
 FUZZ = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow],

@@ -9,7 +9,7 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from converters.registry import get_converter
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import UnihumotionError
 
 VALUE = st.one_of(st.integers(-10**12, 10**12), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=4),

@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 import unihumotion
-from converters.registry import get_converter
 from unihumotion.convert import convert_dataset
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import FormatError
 from unihumotion.rawio import numbered_lines, raw_files, raw_name, raw_stem, raw_suffix, read_bytes, read_text
 

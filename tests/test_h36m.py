@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from converters.h36m import H36mConverter, expmap_to_world, parse_expmap, split_of
-from converters.registry import get_converter
 from unihumotion import kinematics as K
+from unihumotion.converters.h36m import H36mConverter, expmap_to_world, parse_expmap, split_of
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.joints import mapped_joints
 from unihumotion.schema import get_schema

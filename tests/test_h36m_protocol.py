@@ -12,7 +12,6 @@ import pytest
 from click.testing import CliRunner
 
 import unihumotion
-from converters.h36m import H36mConverter
 from mtm.baselines import ConstantVelocity
 from mtm.cli import main
 from mtm.config import Config
@@ -20,6 +19,7 @@ from mtm.data import Source
 from mtm.evaluate import HRI_SEED, evaluate_source, hri256_indices
 from mtm.metrics import H36M_MPJPE_MS
 from unihumotion.convert import convert_dataset
+from unihumotion.converters.h36m import H36mConverter
 
 # the HRI joints by hand: unified 0..24 carry the 25 Human3.6M joints kept by the joint map; HRI drops the pelvis and
 # both hips (fixed once the global motion is removed), which are unified 0, 1 and 6

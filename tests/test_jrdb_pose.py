@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from converters.jrdb_pose import BOX2D_DIR, BOX3D_DIR, POSE_DIR, JrdbPoseConverter
+from unihumotion.converters.jrdb_pose import BOX2D_DIR, BOX3D_DIR, POSE_DIR, JrdbPoseConverter
 from unihumotion.errors import FormatError
 from unihumotion.joints import from_unified
 from unihumotion.schema import get_schema

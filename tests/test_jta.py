@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from converters.jta import CAM_TO_WORLD, FX, JtaConverter, camera_to_world
+from unihumotion.converters.jta import CAM_TO_WORLD, FX, JtaConverter, camera_to_world
 from unihumotion.errors import FormatError
 from unihumotion.joints import bone_lengths, from_unified, to_unified
 from unihumotion.schema import get_schema

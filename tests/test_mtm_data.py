@@ -31,6 +31,7 @@ def test_neighbours_use_observed_frames_only() -> None:
 
 def test_normalisation_and_pose_displacement() -> None:
     cfg = Config()
+    cfg.model.heading_frame = False  # translation only (the heading frame's turn has its own test)
     ws = FakeWindowSet(n=2, agents=3, obs=10, pred=20, fps=5.0)
     wb = ws.batch([0, 1])
     b = prepare(wb, cfg)

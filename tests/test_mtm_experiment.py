@@ -141,7 +141,7 @@ def test_budgets_scale_with_minutes_and_the_suite_fits_two_hours() -> None:
     shared = [{u.key for u in plans[n].units if u.label == "pretrain-dynamic"} for n in ("few-shot",
                                                                                        "pretrained-vs-specific")]
     assert shared[0] == shared[1] and len(shared[0]) == 1  # the same pre-training, trained once
-    distinct = {u.key: u.minutes for p in plans.values() for u in p.units}
+    distinct = {u.key: u.share for p in plans.values() for u in p.units}
     assert sum(distinct.values()) <= 105  # training minutes of the whole suite; about 15 more for data and evaluation
     h36m = plans["h36m"]
     assert len(h36m.units) == 1 and h36m.units[0].minutes == 30.0  # two tasks (256 windows, all) share one training
@@ -149,9 +149,14 @@ def test_budgets_scale_with_minutes_and_the_suite_fits_two_hours() -> None:
     scaled = plan(load_recipe("few-shot"), minutes=few.minutes / 2)
     assert len(scaled.units) == len(few.units)
     assert all(s.minutes == pytest.approx(d.minutes / 2) for s, d in zip(scaled.units, few.units))
+    # fine-tunings have step budgets (paired variants train alike on a loaded machine): no time cap, steps scaled
+    tuned = [u for u in few.units if u.label != "pretrain-dynamic"]
+    assert {(u.model, u.max_steps, u.minutes) for u in tuned} == {("mtm", 120, 0.0), ("lstm", 500, 0.0)}
+    assert {u.max_steps for u in scaled.units if u.label != "pretrain-dynamic"} == {60, 250}
+    assert sum(u.share for u in scaled.units) == pytest.approx(few.minutes / 2)
     full = plan(load_recipe("few-shot"), minutes=0)
     pre = next(u for u in full.units if u.label == "pretrain-dynamic")
-    assert all(u.minutes == 0 for u in full.units) and pre.cfg.model.d_model == load_config("pretrain").model.d_model
+    assert all(u.minutes == 0 and u.max_steps == 0 for u in full.units if u is not pre) and pre.cfg.model.d_model == load_config("pretrain-paper").model.d_model
     assert next(u for u in few.units if u.label == "pretrain-dynamic").cfg.model.d_model == 64  # capped: CPU size
     other = plan(load_recipe("few-shot"), fingerprint=lambda names: "other data")
     assert {u.key for u in other.units}.isdisjoint({u.key for u in few.units})

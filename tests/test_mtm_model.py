@@ -3,14 +3,25 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from mtm.config import Config
 from mtm.data import prepare
 from mtm.losses import compute_loss
-from mtm.model import POSE3D_OBS, POSE3D_QUERY, TRAJ_OBS, MultiTransmotion, grid_indices
+from mtm.model import (
+    POSE3D_OBS,
+    POSE3D_QUERY,
+    TRAJ_OBS,
+    Block,
+    MultiTransmotion,
+    dropout_add,
+    grid_indices,
+    key_mask,
+)
 from mtm.synthetic import FakeWindowSet
 
 torch.set_num_threads(1)
@@ -20,6 +31,8 @@ def tiny_cfg(k: int = 4) -> Config:
     cfg = Config()
     m = cfg.model
     m.d_model, m.n_heads, m.d_ff, m.dropout, m.cmt_layers, m.social_layers, m.k_modes = 32, 2, 64, 0.0, 2, 2, k
+    m.cv_anchor = m.heading_frame = False  # the paper's mechanism (the CPU defaults' anchor and frame have own tests)
+    m.cv_anchor = m.heading_frame = False  # the translation-only ego frame these tests reason in (tests turn them on)
     cfg.train.neighbours = 3
     return cfg
 
@@ -190,3 +203,94 @@ def test_time_scaled_anchor_offsets_grow_with_the_horizon() -> None:
     want = cv + 0.5 * ahead[None, :, None]
     for k in range(cfg.model.k_modes):
         torch.testing.assert_close(out["traj"][:, :, k], want)
+
+
+def _reference_block(blk: Block, x: torch.Tensor, key_ok: torch.Tensor, n_query: int | None = None) -> torch.Tensor:
+    """The layer written out plainly: separate q, k and v projections, a softmax over the real keys only."""
+    N, L, d = x.shape
+    H = blk.n_heads
+    h = blk.ln1(x)
+    q = F.linear(h, blk.q.weight, blk.q.bias)
+    k = F.linear(h, blk.kv.weight[:d], blk.kv.bias[:d])
+    v = F.linear(h, blk.kv.weight[d:], blk.kv.bias[d:])
+    if n_query is not None:
+        q, x = q[:, :n_query], x[:, :n_query]
+    heads = lambda t: t.reshape(N, -1, H, d // H).transpose(1, 2)  # noqa: E731
+    att = heads(q) @ heads(k).transpose(-1, -2) / math.sqrt(d // H)  # (N, H, Lq, L)
+    att = att.masked_fill(~key_ok[:, None, None, :], float("-inf")).softmax(-1)
+    x = x + blk.proj((att @ heads(v)).transpose(1, 2).reshape(N, -1, d))
+    return x + blk.mlp[2](torch.relu(blk.mlp[0](blk.ln2(x))))
+
+
+@pytest.mark.parametrize("n_query", [None, 3])
+def test_block_matches_a_plain_reference(n_query: int | None) -> None:
+    torch.manual_seed(0)
+    blk = Block(32, 4, 64, dropout=0.1).eval()
+    x = torch.randn(5, 9, 32)
+    key_ok = torch.arange(9)[None, :] < torch.tensor([9, 4, 1, 7, 9])[:, None]  # padded rows, one fully real
+    with torch.no_grad():
+        torch.testing.assert_close(blk(x, key_mask(key_ok), n_query), _reference_block(blk, x, key_ok, n_query))
+        full = torch.ones(5, 9, dtype=torch.bool)
+        assert key_mask(full) is None
+        torch.testing.assert_close(blk(x, None, n_query), _reference_block(blk, x, full, n_query))
+    blk.train()  # no dropout in the reference: with p = 0 training is the same function, gradients included
+    blk.dropout = 0.0
+    xa, xb = x.clone().requires_grad_(), x.clone().requires_grad_()
+    ya, yb = blk(xa, key_mask(key_ok), n_query), _reference_block(blk, xb, key_ok, n_query)
+    torch.testing.assert_close(ya, yb)
+    g = torch.randn_like(ya)
+    ya.backward(g)
+    yb.backward(g)
+    torch.testing.assert_close(xa.grad, xb.grad)
+
+
+def test_checkpoint_keys_and_shapes_are_the_published_layout() -> None:
+    """Checkpoints already written (q and kv as two linears per layer) load strictly: the fused projection is
+    built from them at run time, so the layout must not change."""
+    cfg = tiny_cfg()
+    sd = MultiTransmotion(cfg.model, cfg.mask).state_dict()
+    d, f = cfg.model.d_model, cfg.model.d_ff
+    want = {"ln1.weight": (d,), "ln1.bias": (d,), "ln2.weight": (d,), "ln2.bias": (d,), "q.weight": (d, d),
+            "q.bias": (d,), "kv.weight": (2 * d, d), "kv.bias": (2 * d,), "proj.weight": (d, d), "proj.bias": (d,),
+            "mlp.0.weight": (f, d), "mlp.0.bias": (f,), "mlp.2.weight": (d, f), "mlp.2.bias": (d,)}
+    for stack, n in (("cmt", cfg.model.cmt_layers), ("social", cfg.model.social_layers)):
+        for i in range(n):
+            got = {k[len(f"{stack}.{i}."):]: tuple(v.shape) for k, v in sd.items() if k.startswith(f"{stack}.{i}.")}
+            assert got == want, (stack, i)
+    assert {k.split(".")[0] for k in sd} == {"tokenizer", "type_emb", "time_emb", "joint_emb", "agent_emb", "cmt",
+                                            "social", "ln_f", "traj_head", "score_head", "pose_head"}
+
+
+def test_dropout_add_keeps_the_rate_and_the_expectation() -> None:
+    torch.manual_seed(0)
+    x, y = torch.full((1000, 1000), 2.0), torch.ones(1000, 1000, requires_grad=True)
+    out = dropout_add(x, y, 0.1, training=True)
+    kept = out > 2.0
+    assert abs(kept.float().mean().item() - 0.9) < 3e-3
+    torch.testing.assert_close(out[kept], torch.full_like(out[kept], 2.0 + 1 / 0.9))
+    assert torch.equal(out[~kept], torch.full_like(out[~kept], 2.0))
+    out.sum().backward()
+    assert torch.equal(y.grad > 0, kept)  # the gradient flows through the kept elements only, scaled
+    assert torch.equal(dropout_add(x, y, 0.1, training=False), x + y)
+    odd = dropout_add(None, torch.ones(7, 3), 0.5, training=True)  # an odd element count
+    assert odd.shape == (7, 3) and set(odd.unique().tolist()) <= {0.0, 2.0}
+    torch.manual_seed(1)
+    a = dropout_add(None, torch.ones(64), 0.3, training=True)
+    torch.manual_seed(1)
+    assert torch.equal(a, dropout_add(None, torch.ones(64), 0.3, training=True))  # seeded like the rest of torch
+
+
+def test_one_model_across_frame_settings_matches_fresh_models() -> None:
+    """The token layout is reused per frame setting: alternating settings gives what a fresh model gives."""
+    cfg = tiny_cfg()
+    torch.manual_seed(0)
+    model = MultiTransmotion(cfg.model, cfg.mask).eval()
+    state = model.state_dict()
+    b5 = prepare(FakeWindowSet(n=2, agents=3, obs=10, pred=20, fps=5.0, missing=0.1).batch([0, 1]), cfg)
+    b25 = prepare(FakeWindowSet(n=2, agents=2, obs=25, pred=25, fps=25.0, missing=0.1).batch([0, 1]), cfg)
+    with torch.no_grad():
+        seen = [model(b)["traj"] for b in (b5, b25, b5, b25)]
+        for b, got in zip((b5, b25, b5, b25), seen, strict=True):
+            fresh = MultiTransmotion(cfg.model, cfg.mask).eval()
+            fresh.load_state_dict(state)
+            assert torch.equal(fresh(b)["traj"], got)

@@ -73,6 +73,15 @@ def test_robot_velocity_attraction_repulsion_and_predictions() -> None:
     coming = far[:, None, :] + times[None, :, None] * np.array([-1.0, 0.0])  # walks across the robot's path
     v = robot_velocity(pos, np.array([0.0, 1.0]), goal, far, 0.25, p, coming, times)
     assert v[1] < base[1]  # the robot slows down for the human it will meet
+    # several futures per human: the weighted mean of their pushes; a weight of one is that future alone
+    two = np.stack([coming[0], standing[0]])[None]  # (1, 2, 12, 2)
+    args = (pos, np.array([0.0, 1.0]), goal, far, 0.25, p)
+    assert np.allclose(robot_velocity(*args, two, times, mode_weights=np.array([[1.0, 0.0]])), v)
+    assert np.allclose(robot_velocity(*args, two, times, mode_weights=np.array([[0.0, 1.0]])),
+                       robot_velocity(*args, standing, times))
+    half = robot_velocity(*args, two, times, mode_weights=np.array([[0.5, 0.5]]))
+    assert np.allclose(robot_velocity(*args, two, times), half)  # no weights: uniform
+    assert v[1] < half[1] < robot_velocity(*args, standing, times)[1]
 
 
 def _straight_episode(human_start, human_goal, seconds: float = 22.0) -> Episode:
@@ -205,7 +214,7 @@ def test_simulated_tree_round_trips_through_the_converter(tmp_path: Path, cli) -
 
 # -------------------------------------------------------------------------------------------- smoke runs
 def _tiny_checkpoint(path: Path) -> Path:
-    from mtm.checkpoint import make_checkpoint, save_atomic
+    from mtm.checkpoint import save_atomic
     from mtm.config import Config
     from mtm.model import MultiTransmotion
     from unihumotion.schema import get_schema
@@ -217,9 +226,9 @@ def _tiny_checkpoint(path: Path) -> Path:
     torch.manual_seed(0)
     model = MultiTransmotion(cfg.model, cfg.mask)
     fs = get_schema().frame_setting("trajnetpp")
-    save_atomic(make_checkpoint(model, cfg, {"trajnetpp": {"obs_seconds": fs.obs_seconds,
-                                                           "pred_seconds": fs.pred_seconds, "fps": 2.5}},
-                                setting="trajnetpp", datasets=["trajnetpp"]), path)
+    frame_settings = {"trajnetpp": {"obs_seconds": fs.obs_seconds, "pred_seconds": fs.pred_seconds, "fps": 2.5}}
+    save_atomic({"model": model.state_dict(), "config": cfg.to_dict(), "schema_version": get_schema().version,
+                 "frame_settings": frame_settings, "setting": "trajnetpp", "datasets": ["trajnetpp"]}, path)
     return path
 
 
@@ -247,6 +256,16 @@ def test_ten_episode_smoke_run(predictor: str, tmp_path: Path) -> None:
     else:
         assert s["vs_none"]["episodes"] == 10 and s["predictor_horizon_s"] == pytest.approx(4.8)
         assert 0 < s["predictor_ms_mean"] < 250  # well inside the 0.25 s control step even on a loaded CI machine
+    if predictor == "mtm":  # every mode, weighted: the same episodes, another robot input
+        assert s["modes"] == "all"  # the default
+        r2 = CliRunner().invoke(main, ["navigate", "run", "--predictor", "mtm", "--checkpoint", args[-1], "--episodes",
+                                       "10", "--json", "--modes", "best", "--no-baseline"])
+        assert r2.exit_code == 0, r2.output
+        s2 = json.loads(r2.output)
+        assert s2["modes"] == "best" and s2["episodes"] == 10 and 0 < s2["predictor_ms_mean"] < 250
+    else:
+        r3 = CliRunner().invoke(main, ["navigate", "run", "--predictor", predictor, "--modes", "best", "--episodes", "1"])
+        assert r3.exit_code != 0 and "--modes is only for --predictor mtm" in r3.output
     if predictor == "oracle":  # paired: the same episodes as a run without a predictor
         r0 = CliRunner().invoke(main, ["navigate", "run", "--episodes", "10", "--json"])
         none = json.loads(r0.output)

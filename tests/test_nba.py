@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from converters.nba import FT, NbaConverter
+from unihumotion.converters.nba import FT, NbaConverter
 from unihumotion.errors import FormatError
 
 from .conftest import real_sample

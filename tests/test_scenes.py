@@ -13,10 +13,12 @@ import pytest
 import torch
 
 import unihumotion
-from converters.registry import get_converter
 from mtm.metrics import MetricAccumulator
-from unihumotion.convert import convert_dataset, merge_outputs, reformat_output
+from unihumotion.convert import convert_dataset
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import FormatError, UnihumotionError
+from unihumotion.merge import merge_outputs
+from unihumotion.reformat import reformat_output
 from unihumotion.validate import validate
 
 from .conftest import real_sample

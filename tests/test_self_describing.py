@@ -18,11 +18,12 @@ import pyarrow.parquet as pq
 import pytest
 
 import unihumotion
-from converters.registry import get_converter
-from unihumotion.convert import convert_dataset, merge_outputs
+from unihumotion.convert import convert_dataset
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import UnihumotionError
 from unihumotion.export import export_trajnetpp
 from unihumotion.manifest import Manifest
+from unihumotion.merge import merge_outputs
 from unihumotion.schema import get_schema
 from unihumotion.shards import sha256_file
 from unihumotion.validate import validate

@@ -17,9 +17,13 @@ import pytest
 
 import unihumotion
 import unihumotion.convert as C
-from converters.registry import get_converter
+import unihumotion.staging as S
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import UnihumotionError
 from unihumotion.locking import lock_output, lock_path
+from unihumotion.merge import merge_outputs
+from unihumotion.reformat import reformat_output
+from unihumotion.rewindow import rebuild_windows
 from unihumotion.validate import validate
 
 from .conftest import REPO, run_cli, tree_bytes
@@ -48,7 +52,7 @@ def exchange_offered(where: Path) -> bool:
     a.mkdir()
     b.mkdir()
     try:
-        return C._exchange(a, b)
+        return S._exchange(a, b)
     finally:
         a.rmdir()
         b.rmdir()
@@ -69,8 +73,8 @@ def test_exchange_is_used_and_leaves_nothing_behind(tmp_path, out_with_trajnetpp
     if not exchange_offered(tmp_path):
         pytest.skip("this filesystem offers no RENAME_EXCHANGE (the fallback is tested below)")
     calls = []
-    real = C._exchange
-    monkeypatch.setattr(C, "_exchange", lambda a, b: calls.append(real(a, b)) or calls[-1])
+    real = S._exchange
+    monkeypatch.setattr(S, "_exchange", lambda a, b: calls.append(real(a, b)) or calls[-1])
     C.convert_dataset("eth_ucy", synth(tmp_path, "eth_ucy"), out)
     assert calls == [True], "a second conversion into an existing OUT is swapped in by one exchange"
     assert debris(out) == []
@@ -80,7 +84,7 @@ def test_exchange_is_used_and_leaves_nothing_behind(tmp_path, out_with_trajnetpp
 
 def test_fallback_swap_without_exchange(tmp_path, out_with_trajnetpp, monkeypatch):
     out, _ = out_with_trajnetpp
-    monkeypatch.setattr(C, "_exchange", lambda a, b: False)
+    monkeypatch.setattr(S, "_exchange", lambda a, b: False)
     C.convert_dataset("eth_ucy", synth(tmp_path, "eth_ucy"), out)
     assert debris(out) == [] and validate(out).ok
     assert unihumotion.open(out).datasets == ["eth_ucy", "trajnetpp"]
@@ -95,20 +99,21 @@ def test_exchange_errors(tmp_path, monkeypatch, code, offered):
         ctypes.set_errno(code)
         return -1
 
-    monkeypatch.setattr(C, "_renameat2", lambda: fail)
+    monkeypatch.setattr(S, "_renameat2", lambda: fail)
     if offered:
         with pytest.raises(PermissionError):
-            C._exchange(tmp_path / "a", tmp_path / "b")
+            S._exchange(tmp_path / "a", tmp_path / "b")
     else:
-        assert C._exchange(tmp_path / "a", tmp_path / "b") is False
+        assert S._exchange(tmp_path / "a", tmp_path / "b") is False
 
 
 KILLER = textwrap.dedent("""
     import os, sys
     from pathlib import Path
     import unihumotion.convert as C
+    import unihumotion.staging as S
     mode, raw, out = sys.argv[1], sys.argv[2], Path(sys.argv[3])
-    real_replace, real_exchange = os.replace, C._exchange
+    real_replace, real_exchange = os.replace, S._exchange
 
     def replace(src, dst, *a, **k):
         if mode == "before-first-rename" and Path(src) == out:
@@ -123,7 +128,7 @@ KILLER = textwrap.dedent("""
         os._exit(9)
 
     os.replace = replace
-    C._exchange = exchange if mode == "after-exchange" else (lambda a, b: False)
+    S._exchange = exchange if mode == "after-exchange" else (lambda a, b: False)
     C.convert_dataset("eth_ucy", raw, out, overwrite=True)
     print("not killed")
 """)
@@ -290,16 +295,16 @@ def test_merge_windows_and_reformat_take_the_lock(tmp_path, out_with_trajnetpp, 
     proc, _ = _holder("plain", out, merged, dest)
     try:
         with pytest.raises(UnihumotionError, match="timed out"):
-            C.rebuild_windows(out, ["default"])
+            rebuild_windows(out, ["default"])
         with pytest.raises(UnihumotionError, match="timed out"):
-            C.merge_outputs([out], merged)
+            merge_outputs([out], merged)
         with pytest.raises(UnihumotionError, match="timed out"):
-            C.reformat_output(out, dest, "hdf5")
+            reformat_output(out, dest, "hdf5")
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
     assert tree_bytes(out) == before and not merged.exists() and not dest.exists()
-    C.reformat_output(out, dest, "hdf5")  # free again
+    reformat_output(out, dest, "hdf5")  # free again
     assert validate(dest).ok
 
 

@@ -12,9 +12,11 @@ import pyarrow.parquet as pq
 import pytest
 
 import unihumotion
-from converters.registry import get_converter
-from unihumotion.convert import convert_dataset, merge_outputs, reformat_output
+from unihumotion.convert import convert_dataset
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import UnihumotionError
+from unihumotion.merge import merge_outputs
+from unihumotion.reformat import reformat_output
 from unihumotion.validate import validate
 
 from .conftest import tree_bytes
@@ -286,13 +288,13 @@ def test_killed_conversion_leaves_out_as_it_was(tmp_path):
 def test_third_party_converter_through_entry_points(tmp_path, monkeypatch):
     from importlib.metadata import EntryPoint
 
-    import converters.registry as registry
+    import unihumotion.converters.registry as registry
 
-    ep = EntryPoint("mycrowd", "converters.trajnetpp:TrajnetppConverter", registry.ENTRY_POINT_GROUP)
+    ep = EntryPoint("mycrowd", "unihumotion.converters.trajnetpp:TrajnetppConverter", registry.ENTRY_POINT_GROUP)
     monkeypatch.setattr(registry, "entry_points", lambda group: [ep] if group == registry.ENTRY_POINT_GROUP else [])
     assert "mycrowd" in registry.available()
     assert registry.get_converter("mycrowd").__name__ == "TrajnetppConverter"
-    bad = EntryPoint("broken", "converters.nosuchmodule:X", registry.ENTRY_POINT_GROUP)
+    bad = EntryPoint("broken", "unihumotion.converters.nosuchmodule:X", registry.ENTRY_POINT_GROUP)
     monkeypatch.setattr(registry, "entry_points", lambda group: [bad])
     with pytest.raises(UnihumotionError, match="cannot be loaded"):
         registry.get_converter("broken")

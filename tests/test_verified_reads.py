@@ -22,8 +22,8 @@ import pyarrow.parquet as pq
 import pytest
 
 import unihumotion
-from converters.registry import get_converter
 from unihumotion.convert import convert_dataset
+from unihumotion.converters.registry import get_converter
 from unihumotion.errors import UnihumotionError
 from unihumotion.schema import get_schema
 from unihumotion.shards import sha256_file

@@ -18,11 +18,11 @@ import pyarrow.parquet as pq
 import pytest
 
 import unihumotion
-from converters.jta import JtaConverter
-from converters.trajnetpp import TrajnetppConverter
 from tests.conftest import run_cli
 from unihumotion.cli import main
 from unihumotion.convert import convert_dataset
+from unihumotion.converters.jta import JtaConverter
+from unihumotion.converters.trajnetpp import TrajnetppConverter
 from unihumotion.errors import UnihumotionError
 from unihumotion.schema import get_schema
 from unihumotion.view import PALETTE, build_scene, render_html, write_view

@@ -61,12 +61,12 @@ class ConvertGroup(click.Group):
     """``unihumotion convert DATASET RAW OUT``: one subcommand per registered converter."""
 
     def list_commands(self, ctx: click.Context) -> list[str]:
-        from converters.registry import available
+        from .converters.registry import available
 
         return available()
 
     def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
-        from converters.registry import get_converter
+        from .converters.registry import get_converter
 
         try:
             cls = get_converter(name)
@@ -211,7 +211,7 @@ def windows(out: Path, settings: list[str], obs: float | None, pred: float | Non
 
     Example: unihumotion windows ./out --obs 3.2 --pred 4.8 --fps 2.5 --name eth8_12
     """
-    from .convert import rebuild_windows
+    from .rewindow import rebuild_windows
 
     custom = None
     if any(v is not None for v in (obs, pred, fps)):
@@ -239,9 +239,8 @@ def synth(dataset: str, raw: Path, seed: int, size: int, quiet: bool) -> None:
 
     Example: unihumotion synth jta ./raw/jta --size 4
     """
-    from converters.registry import available, get_converter
-
     from .convert import write_synth_marker
+    from .converters.registry import available, get_converter
 
     if dataset not in available():
         raise unknown_choice("converter", dataset, available())
@@ -260,8 +259,7 @@ def list_cmd(as_json: bool) -> None:
 
     Example: unihumotion list
     """
-    from converters.registry import available, get_converter
-
+    from .converters.registry import available, get_converter
     from .schema import get_schema
 
     schema = get_schema()
@@ -304,7 +302,7 @@ def merge(inputs: tuple[Path, ...], as_json: bool, quiet: bool) -> None:
 
     Example: unihumotion merge ./out-0 ./out-1 ./out
     """
-    from .convert import merge_outputs
+    from .merge import merge_outputs
 
     if len(inputs) < 2:
         raise UnihumotionError("merge needs at least one input and the output: OUT_1 ... OUT_K OUT")
@@ -327,7 +325,7 @@ def reformat(out: Path, fmt: str, dest: Path, as_json: bool, quiet: bool) -> Non
 
     Example: unihumotion reformat ./out --to hdf5 ./out-h5
     """
-    from .convert import reformat_output
+    from .reformat import reformat_output
 
     reformat_output(out, dest, fmt)
     if as_json:

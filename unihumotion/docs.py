@@ -114,7 +114,7 @@ def _column_rows(s: Schema, group: str, columns: tuple[tuple[str, str], ...], sh
 
 
 def render_datasets_md() -> str:
-    from converters.registry import BUILTIN, get_converter
+    from .converters.registry import BUILTIN, get_converter
 
     out = [GENERATED, "", "# Datasets", "",
            "One section per converter: the raw tree it expects, its source rate, and what it does to the data. "

@@ -33,7 +33,7 @@ class ShardEntry:
 
 @dataclass
 class DatasetEntry:
-    converter: str
+    converter: str  # the converter's registry name ("trajnetpp"); see _converter_name for older manifests
     source_fps: list[float]  # every distinct source rate seen (exact rates as floats)
     target_fps: float
     splits: list[str]
@@ -102,6 +102,7 @@ class Manifest:
             raise UnihumotionError(f"malformed manifest: {err}", where) from None
         for name, d in m.datasets.items():
             _check_dataset_entry(name, d, where)
+            d.converter = _converter_name(name, d.converter)
         for name, fs in m.frame_settings.items():
             _check_frame_setting(name, fs, where)
         seen: set[str] = set()
@@ -207,6 +208,18 @@ def _check_dataset_entry(name: str, d: DatasetEntry, where: str | Path) -> None:
         _expect(isinstance(getattr(d, key), dict), f"{at}.{key}", "a JSON object", getattr(d, key), where)
     _expect(isinstance(d.synthetic, bool), f"{at}.synthetic", "true or false", d.synthetic, where)
     _expect(d.format in FORMATS, f"{at}.format", " or ".join(FORMATS), d.format, where)
+
+
+_MODULE_PATH = re.compile(r"[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)+")
+
+
+def _converter_name(dataset: str, converter: str) -> str:
+    """The converter's registry name. Manifests written before names were recorded hold the class's module
+    path (``converters.trajnetpp.TrajnetppConverter``): a conversion always looked its converter up by the
+    dataset's own name, so that name is the converter's."""
+    if converter != dataset and _MODULE_PATH.fullmatch(converter) and converter.rsplit(".", 1)[1][:1].isupper():
+        return dataset
+    return converter
 
 
 def _columns(raw: dict[str, Any], where: str | Path) -> dict[str, list[dict[str, Any]]]:

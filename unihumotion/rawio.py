@@ -11,6 +11,7 @@ Converters list raw files with :func:`raw_files` and name sequences with :func:`
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import io
 import json
@@ -180,3 +181,143 @@ def check_unique(names: Iterable[str], root: Path, what: str = "sequence name",
             both = f": {seen[n]} and {src}" if src is not None else ""
             raise FormatError(f"two raw sources give the same {what} {n!r}{both}", root)
         seen[n] = src
+
+
+# ---------------------------------------------------------------- bulk parsing (the fast path of text readers)
+#
+# A text reader may first try to parse a whole file in bulk with numpy, and fall back to its exact line-by-line
+# reader whenever the bulk parse cannot vouch for the result: the slow reader then returns the same values, or
+# raises the first error with its line. The bulk path therefore only ever says "these are the values" or "not
+# sure" (None); it never raises a format error of its own.
+
+_DIGIT, _DOT, _EXP, _SIGN = 1, 2, 3, 4  # the classes of the characters of a number (0: any other character)
+_CHAR_CLASS = np.zeros(256, dtype=np.uint8)
+_CHAR_CLASS[list(b"0123456789")] = _DIGIT
+_CHAR_CLASS[ord(".")] = _DOT
+_CHAR_CLASS[list(b"eE")] = _EXP
+_CHAR_CLASS[list(b"+-")] = _SIGN
+_POW10_INT = 10 ** np.arange(19, dtype=np.int64)
+_POW10 = 10.0 ** np.arange(23)  # 1 .. 1e22, each exact in float64
+_EXACT_MANTISSA = 2**53
+
+
+@dataclasses.dataclass(frozen=True)
+class NumberTokens:
+    """The numbers of a text, found and converted in bulk by :func:`number_tokens`."""
+
+    start: np.ndarray
+    """int64 byte offset of each number in the text."""
+    end: np.ndarray
+    """int64 offset just past each number."""
+    integer: np.ndarray
+    """bool: written as an integer (no fraction, no exponent), which JSON reads as an int."""
+    int_value: np.ndarray
+    """int64 value of the integer tokens (meaningless for the others)."""
+    value: np.ndarray
+    """float64 value, bit for bit what Python's ``float(token)`` gives."""
+
+
+def number_tokens(text: bytes, json_numbers: bool = False) -> NumberTokens | None:
+    """Every maximal run of the characters ``0-9 . e E + -`` in ``text``, parsed as a decimal number in bulk.
+
+    Returns None (the caller reads the text the slow, exact way) unless every run is a number written as
+    ``[sign] digits [. digits] [e [sign] digits]`` with at most 18 significant digits and 3 exponent digits, whose
+    value converts exactly here: an integer, or a mantissa below 2**53 times a power of ten within 1e+-22 (Clinger's
+    fast path, where one correctly rounded multiply or divide gives the correctly rounded decimal). With
+    ``json_numbers`` the grammar is JSON's (a sign is only '-', no leading zero); otherwise it is a subset of what
+    Python's ``float`` accepts ('+' allowed, leading zeros allowed).
+    """
+    n = len(text)
+    u = np.zeros(n + 2, dtype=np.uint8)  # padded with a NUL either side, so neighbours are always in range
+    u[1:-1] = np.frombuffer(text, dtype=np.uint8)
+    cls = _CHAR_CLASS[u]
+    isnum = cls != 0
+    inner = isnum[1:-1]
+    start = np.flatnonzero(inner & ~isnum[:-2]) + 1
+    end = np.flatnonzero(inner & ~isnum[2:]) + 2
+    ntok = len(start)
+    if ntok == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return NumberTokens(empty, empty, np.zeros(0, dtype=bool), empty, np.zeros(0))
+    special = np.flatnonzero(cls > _DIGIT)  # the few signs, dots and exponent markers
+    kind = cls[special]
+    signs, marks, dots = special[kind == _SIGN], special[kind == _EXP], special[kind == _DOT]
+    first_char = u[start]
+    neg = first_char == 45
+    plus = first_char == 43
+    s0 = start + (neg | plus)  # the first digit
+    if (json_numbers and plus.any()) or not (cls[s0] == _DIGIT).all():
+        return None
+    if json_numbers and ((u[s0] == 48) & (cls[s0 + 1] == _DIGIT)).any():  # a leading zero
+        return None
+    before = cls[signs - 1]
+    if not ((before == 0) | (before == _EXP)).all():  # a sign either leads a number or follows its exponent marker
+        return None
+    # at most one exponent per number: a digit before it, at most 3 digits (after an optional sign) after it
+    mant_end = end.copy()
+    exponent = np.zeros(ntok, dtype=np.int64)
+    has_exp = np.zeros(ntok, dtype=bool)
+    exp_digits = np.zeros(0, dtype=np.int64)
+    if len(marks):
+        tok = np.searchsorted(start, marks, side="right") - 1
+        if (np.diff(tok) == 0).any() or not (cls[marks - 1] == _DIGIT).all():
+            return None
+        exp_neg = u[marks + 1] == 45
+        d0 = marks + 1 + (cls[marks + 1] == _SIGN)
+        length = end[tok] - d0
+        if not (cls[d0] == _DIGIT).all() or (length > 3).any():
+            return None
+        value = np.zeros(len(marks), dtype=np.int64)
+        for k in range(3):
+            take = k < length
+            value = np.where(take, value * 10 + u[np.minimum(d0 + k, n + 1)].astype(np.int64) - 48, value)
+        exp_digits = np.concatenate([d0[k < length] + k for k in range(3)])
+        exponent[tok] = np.where(exp_neg, -value, value)
+        has_exp[tok] = True
+        mant_end[tok] = marks
+    # at most one '.', between two digits and before the exponent
+    has_dot = np.zeros(ntok, dtype=bool)
+    frac = np.zeros(ntok, dtype=np.int64)
+    if len(dots):
+        tok = np.searchsorted(start, dots, side="right") - 1
+        if ((np.diff(tok) == 0).any() or not ((cls[dots - 1] == _DIGIT) & (cls[dots + 1] == _DIGIT)).all()
+                or (dots >= mant_end[tok]).any()):
+            return None
+        has_dot[tok] = True
+        frac[tok] = mant_end[tok] - dots - 1
+    ndig = mant_end - s0 - has_dot
+    if ndig.max() > 18:
+        return None
+    # the mantissa as an integer: each digit times 10 ** (digits after it in its number)
+    digits = np.flatnonzero(cls == _DIGIT)
+    if len(exp_digits):
+        mantissa_digit = np.ones(len(digits), dtype=bool)
+        mantissa_digit[np.searchsorted(digits, exp_digits)] = False
+        digits = digits[mantissa_digit]
+    first = np.cumsum(ndig) - ndig
+    power = np.repeat(first + ndig - 1, ndig) - np.arange(len(digits))
+    mantissa = np.add.reduceat((u[digits].astype(np.int64) - 48) * _POW10_INT[power], first)
+    integer = ~(has_dot | has_exp)
+    q = exponent - frac
+    if ((~integer) & ((mantissa > _EXACT_MANTISSA) | (np.abs(q) > 22))).any():
+        return None
+    m = mantissa.astype(np.float64)
+    value = np.where(q >= 0, m * _POW10[np.clip(q, 0, 22)], m / _POW10[np.clip(-q, 0, 22)])
+    value = np.where(neg, -value, value)
+    int_value = np.where(neg, -mantissa, mantissa)
+    if json_numbers:  # JSON reads "-0" as the int 0, whose float is 0.0 (float("-0") is -0.0)
+        value = np.where(integer, int_value.astype(np.float64), value)
+    return NumberTokens(start - 1, end - 1, integer, int_value, value)
+
+
+def line_chunks(data: bytes, size: int = 1 << 20) -> Iterator[tuple[int, bytes]]:
+    """``data`` in pieces of about ``size`` bytes that end after a newline (or at the end), each with the number
+    of lines before it: bulk parsers work piece by piece, so their memory stays bounded."""
+    pos = lines = 0
+    while pos < len(data):
+        cut = data.find(b"\n", pos + size)
+        end = len(data) if cut < 0 else cut + 1
+        piece = data[pos:end]
+        yield lines, piece
+        lines += piece.count(b"\n")
+        pos = end

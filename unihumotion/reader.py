@@ -23,7 +23,7 @@ import pyarrow.parquet as pq
 from .errors import UnihumotionError
 from .manifest import Manifest, ShardEntry
 from .paths import inside
-from .schema import FrameSetting, exact_fps, get_schema
+from .schema import FrameSetting, exact_fps, get_schema, model_modalities
 from .shards import (
     MANIFEST,
     legacy_scene_schema,
@@ -34,7 +34,7 @@ from .shards import (
 )
 from .tables import DenseSequence, table_to_dense
 
-MODEL_MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
+MODEL_MODALITIES = model_modalities()  # what WindowSet.batch gives by default
 
 
 @dataclass

@@ -1,7 +1,9 @@
 """Load the versioned schema file, the one source of truth for names, joints, modalities and frame settings.
 
-Everything the code knows about the unified format comes from ``schemas/unihumotion-<major>.<minor>.json``;
-this module only turns that file into typed, validated objects.
+Everything the code knows about the unified format comes from ``schemas/unihumotion-<major>.json`` (installed
+as the package data of ``unihumotion.schemas``); this module only turns that file into typed, validated objects.
+A file holds one major version and is named by it: minor versions (new optional fields, see its ``versions``
+list) are edits of the same file, so its name never goes stale.
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ import pyarrow as pa
 
 from .errors import SchemaVersionError, UnihumotionError
 
-SCHEMA_FILE = "unihumotion-1.0.json"
+SCHEMA_MAJOR = 1
+"""The major schema version this code writes and reads."""
+SCHEMA_FILE = f"unihumotion-{SCHEMA_MAJOR}.json"
 
 _ARROW_TYPES = {"string": pa.string(), "int64": pa.int64(), "float64": pa.float64(), "float32": pa.float32(),
                 "list<int64>": pa.list_(pa.int64())}
@@ -407,19 +411,21 @@ def limits() -> Limits:
 
 @cache
 def get_schema() -> Schema:
-    """The schema this version of the code writes (cached)."""
-    text = resources.files("schemas").joinpath(SCHEMA_FILE).read_text(encoding="utf-8")
-    return _build(json.loads(text), SCHEMA_FILE)
+    """The schema this version of the code writes (cached): package data of ``unihumotion.schemas``."""
+    text = resources.files("unihumotion.schemas").joinpath(SCHEMA_FILE).read_text(encoding="utf-8")
+    schema = _build(json.loads(text), SCHEMA_FILE)
+    if schema.major != SCHEMA_MAJOR:
+        raise UnihumotionError(f"holds schema {schema.version}, but its name says major version {SCHEMA_MAJOR}",
+                               SCHEMA_FILE)
+    return schema
 
 
-def load_schema(path: str | Path) -> Schema:
-    """Load a schema file from a path (for tools and tests)."""
-    path = Path(path)
-    try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as err:
-        raise UnihumotionError(f"cannot read schema: {err}", path) from None
-    return _build(raw, str(path))
+@cache
+def model_modalities() -> tuple[str, ...]:
+    """The modalities a model reads, in schema order: every modality of the schema but the auxiliary ones
+    (``traj``, ``bbox3d``, ``bbox2d``, ``pose3d``, ``pose2d``; not ``visibility``). Public: ``mtm`` and the
+    reader's defaults take the list from here."""
+    return tuple(name for name, m in get_schema().modalities.items() if not m.auxiliary)
 
 
 def check_version(found: str, where: str | Path) -> None:

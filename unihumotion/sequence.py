@@ -8,6 +8,7 @@ of the output.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from fractions import Fraction
 
@@ -68,6 +69,16 @@ class AgentTrack:
                 raise UnihumotionError(f"agent {self.agent}: present[{name!r}] must have shape ({t},)")
             self.present[name] = mask
 
+    @classmethod
+    def checked(cls, agent: int, agent_type: str, frames: np.ndarray, data: dict[str, np.ndarray],
+                present: dict[str, np.ndarray]) -> AgentTrack:
+        """A track from values the caller has already checked in bulk against every rule of ``__post_init__``
+        (int agent id, int64 strictly increasing frames, float32 (T, size) data, bool presence per modality)."""
+        track = object.__new__(cls)
+        track.agent, track.agent_type, track.frames = agent, agent_type, frames
+        track.data, track.present = data, present
+        return track
+
 
 def _frame_indices(frames: object, agent: int, max_frame: int) -> np.ndarray:
     """Source sample indices as int64, refused unless whole numbers within 0..max_frame (checked before the cast,
@@ -112,6 +123,40 @@ class SourceScene:
     sub_tags: tuple[int, ...] = ()
 
 
+@dataclass(frozen=True)
+class SourceScenes:
+    """Many :class:`SourceScene` as columns, which a converter with thousands of them builds instead of a list:
+    int64 arrays of equal length, and the sub tags of scene ``i`` in
+    ``sub_tag_values[sub_tag_offsets[i]:sub_tag_offsets[i + 1]]``. Iterating gives the scenes one by one."""
+
+    scene_id: np.ndarray
+    ego: np.ndarray
+    start: np.ndarray
+    length: np.ndarray
+    tag: np.ndarray
+    sub_tag_offsets: np.ndarray
+    sub_tag_values: np.ndarray
+
+    @classmethod
+    def of(cls, scenes: Iterable[SourceScene]) -> SourceScenes:
+        scenes = list(scenes)
+        counts = np.array([len(s.sub_tags) for s in scenes], dtype=np.int64)
+        return cls(*(np.array([getattr(s, n) for s in scenes], dtype=np.int64)
+                     for n in ("scene_id", "ego", "start", "length", "tag")),
+                   np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                   np.array([v for s in scenes for v in s.sub_tags], dtype=np.int64))
+
+    def __len__(self) -> int:
+        return len(self.scene_id)
+
+    def __iter__(self) -> Iterator[SourceScene]:
+        cols = zip(self.scene_id.tolist(), self.ego.tolist(), self.start.tolist(), self.length.tolist(),
+                   self.tag.tolist(), self.sub_tag_offsets[:-1].tolist(), self.sub_tag_offsets[1:].tolist())
+        values = self.sub_tag_values.tolist()
+        for sid, ego, start, length, tag, a, b in cols:
+            yield SourceScene(sid, ego, start, length, tag, tuple(values[a:b]))
+
+
 @dataclass
 class Sequence:
     """One sequence (scene, clip, motion or sample) of a dataset, at its source sampling rate."""
@@ -125,12 +170,12 @@ class Sequence:
     annotation_step: int = 1
     """Source frames between two annotated samples when frames index a video annotated sparsely (ETH obsmat:
     every 6th frame of a 15 fps video); ``--max-gap`` counts annotated samples."""
-    scenes: list[SourceScene] = field(default_factory=list)
+    scenes: list[SourceScene] | SourceScenes = field(default_factory=list)
     """Benchmark scenes defined by the source; they become ``SETTING.scenes.parquet`` for each frame setting at the
     source rate whose window length equals theirs."""
     source: str | None = None
     """The raw file the sequence was read from, named by errors of the checks made after reading (every
-    :meth:`converters.base.Converter.read` sets it)."""
+    :meth:`unihumotion.converters.base.Converter.read` sets it)."""
 
     def __post_init__(self) -> None:
         self.source_fps = exact_fps(self.source_fps, f"sequence {self.name}: source fps")
@@ -169,5 +214,24 @@ def tracks_from_points(agent: np.ndarray, frame: np.ndarray, traj: np.ndarray, a
         keep = np.concatenate([[True], ~same])
         agent, frame, traj = agent[keep], frame[keep], traj[keep]
     bounds = np.flatnonzero(agent[1:] != agent[:-1]) + 1
-    return [AgentTrack(int(a[0]), agent_type, f, {"traj": t})
-            for a, f, t in zip(np.split(agent, bounds), np.split(frame, bounds), np.split(traj, bounds))]
+    if not _points_pass(agent, frame, traj, agent_type):  # AgentTrack says which check fails, and where
+        return [AgentTrack(int(a[0]), agent_type, f, {"traj": t})
+                for a, f, t in zip(np.split(agent, bounds), np.split(frame, bounds), np.split(traj, bounds))]
+    # every check of AgentTrack passed for all points at once: build the tracks without repeating them per agent
+    traj32 = traj.astype(np.float32)
+    present = ~np.isnan(traj32).all(axis=1)
+    ids = agent[np.concatenate([[0], bounds])].tolist()
+    return [AgentTrack.checked(a, agent_type, f, {"traj": t}, {"traj": p})
+            for a, f, t, p in zip(ids, np.split(frame, bounds), np.split(traj32, bounds), np.split(present, bounds))]
+
+
+def _points_pass(agent: np.ndarray, frame: np.ndarray, traj: np.ndarray, agent_type: str) -> bool:
+    """Whether sorted, de-duplicated points pass every check :class:`AgentTrack` makes (ids, frames, type, limit)."""
+    schema = get_schema()
+    lim, limit = schema.limits, schema.value_limit("traj")
+    if len(agent) == 0 or agent_type not in schema.agent_types or traj.ndim != 2 or traj.shape[1] != 2:
+        return False
+    if agent[0] < -lim.max_id or agent[-1] > lim.max_id or frame.min() < 0 or frame.max() > lim.max_frame:
+        return False
+    bad = np.isinf(traj) if limit is None else np.isinf(traj) | (np.abs(traj) > limit)
+    return not bad.any()

@@ -9,10 +9,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from .reader import UnifiedDataset
-from .schema import exact_fps, get_schema
+from .schema import exact_fps, get_schema, model_modalities
 from .tables import RowLookup, frame_times
 
-TABLE1_MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
+TABLE1_MODALITIES = model_modalities()  # the columns of the paper's Table 1
 TABLE1_HEADERS = ("Traj", "3D BB", "2D BB", "3D Pose", "2D Pose")
 QUANTILES = (0.01, 0.5, 0.99)
 

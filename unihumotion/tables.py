@@ -6,6 +6,7 @@ frames arrays, NaN padded, with presence masks) is what HDF5 shards hold and wha
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -24,13 +25,66 @@ def frame_times(frames: np.ndarray, fps: Fraction) -> np.ndarray:
     return (np.asarray(frames, dtype=np.int64) * fps.denominator) / fps.numerator
 
 
-def fixed_list(values: np.ndarray, present: np.ndarray) -> pa.FixedSizeListArray:
-    """(N, size) float32 values and (N,) presence -> a fixed_size_list column with nulls for absent rows."""
+def fixed_list(values: np.ndarray, present: np.ndarray, copy: bool = True) -> pa.FixedSizeListArray:
+    """(N, size) float32 values and (N,) presence -> a fixed_size_list column with nulls for absent rows.
+
+    ``copy=False`` uses ``values`` as they are: the caller guarantees zeros in the absent rows."""
     values = np.ascontiguousarray(values, dtype=np.float32)
     n, size = values.shape
-    values = values.copy()
-    values[~present] = 0.0  # null slots hold zeros, so identical input gives identical bytes
+    if copy:
+        values = values.copy()
+        values[~present] = 0.0  # null slots hold zeros, so identical input gives identical bytes
     return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1)), size, mask=pa.array(~present))
+
+
+_ARROW_SCHEMAS: dict[str, tuple[object, pa.Schema]] = {}
+
+
+def arrow_schema(kind: str) -> pa.Schema:
+    """``get_schema().<kind>_arrow_schema()`` (kind: track, window, scene), built once per schema rather than for
+    every sequence."""
+    schema = get_schema()
+    hit = _ARROW_SCHEMAS.get(kind)
+    if hit is None or hit[0] is not schema:
+        hit = _ARROW_SCHEMAS[kind] = (schema, getattr(schema, f"{kind}_arrow_schema")())
+    return hit[1]
+
+
+_ZEROS = np.zeros(0, dtype=np.float32)
+
+
+def _zeros(n: int, size: int) -> np.ndarray:
+    """A read-only (n, size) float32 array of zeros, a view of one buffer shared by every call and never written:
+    the slots of the modalities a sequence lacks cost neither time nor memory (untouched pages stay unmapped)."""
+    global _ZEROS
+    if len(_ZEROS) < n * size:
+        _ZEROS = np.zeros(max(n * size, 2 * len(_ZEROS)), dtype=np.float32)
+        _ZEROS.flags.writeable = False
+    return _ZEROS[: n * size].reshape(n, size)
+
+
+_CONSTANT_COLUMNS: dict[tuple, pa.Array] = {}
+
+
+def _reused(key: tuple, make: Callable[[], pa.Array]) -> pa.Array:
+    """An immutable column made once for ``key`` and shared by the sequences that need the same one (many short
+    sequences of one length, as NBA's, need the same all-null modality columns and the same dataset column)."""
+    column = _CONSTANT_COLUMNS.get(key)
+    if column is None:
+        if len(_CONSTANT_COLUMNS) >= 256:
+            _CONSTANT_COLUMNS.clear()
+        column = _CONSTANT_COLUMNS[key] = make()
+    return column
+
+
+def constant_strings(value: str, n: int) -> pa.Array:
+    """A string column holding ``value`` ``n`` times."""
+    return _reused(("str", value, n), lambda: pa.repeat(pa.scalar(value, pa.string()), n))
+
+
+def _null_list(n: int, size: int) -> pa.FixedSizeListArray:
+    """``n`` null rows of a fixed_size_list<float32>[size], exactly as :func:`fixed_list` makes them."""
+    return _reused(("null", n, size), lambda: fixed_list(_zeros(n, size), np.zeros(n, dtype=bool), copy=False))
 
 
 def sequence_table(seq: Sequence, target_fps: Fraction, max_gap: int = 2) -> pa.Table:
@@ -41,40 +95,42 @@ def sequence_table(seq: Sequence, target_fps: Fraction, max_gap: int = 2) -> pa.
     """
     schema = get_schema()
     check_span(seq, target_fps)
-    arrow_schema = schema.track_arrow_schema()
-    cols: dict[str, list] = {m: [] for m in schema.modalities}
-    pres: dict[str, list] = {m: [] for m in schema.modalities}
-    agents, types, frames = [], [], []
+    out_schema = arrow_schema("track")
+    same_rate = Fraction(seq.source_fps) == Fraction(target_fps)
+    resampled = []
     for track in sorted(seq.agents, key=lambda a: a.agent):
-        f, data, present = resample_agent(track, seq.source_fps, target_fps, max_gap, seq.annotation_step)
-        if len(f) == 0:
+        f = track.frames
+        if same_rate and len(f) and f[-1] - f[0] == len(f) - 1 and all(m.all() for m in track.present.values()):
+            resampled.append((track, f, track.data, track.present))  # what resample_agent gives, without copies
             continue
-        agents.append(np.full(len(f), track.agent, dtype=np.int64))
-        types.extend([track.agent_type] * len(f))
-        frames.append(f)
-        for name, mod in schema.modalities.items():
-            if name in data:
-                cols[name].append(data[name])
-                pres[name].append(present[name])
-            else:
-                cols[name].append(np.zeros((len(f), mod.size), dtype=np.float32))
-                pres[name].append(np.zeros(len(f), dtype=bool))
-    n = int(sum(len(f) for f in frames))
-    if n == 0:
-        return arrow_schema.empty_table()
-    frame = np.concatenate(frames)
+        f, data, present = resample_agent(track, seq.source_fps, target_fps, max_gap, seq.annotation_step)
+        if len(f):
+            resampled.append((track, f, data, present))
+    if not resampled:
+        return out_schema.empty_table()
+    lengths = np.array([len(f) for _, f, _, _ in resampled], dtype=np.int64)
+    n = int(lengths.sum())
+    frame = np.concatenate([f for _, f, _, _ in resampled])
+    type_names = sorted({t.agent_type for t, _, _, _ in resampled})
+    type_code = np.repeat(np.array([type_names.index(t.agent_type) for t, _, _, _ in resampled]), lengths)
     arrays = [
-        pa.array([seq.dataset] * n, pa.string()),
-        pa.array([seq.split] * n, pa.string()),
-        pa.array([seq.name] * n, pa.string()),
-        pa.array(np.concatenate(agents)),
-        pa.array(types, pa.string()),
+        constant_strings(seq.dataset, n),
+        constant_strings(seq.split, n),
+        pa.repeat(pa.scalar(seq.name, pa.string()), n),
+        pa.array(np.repeat(np.array([t.agent for t, _, _, _ in resampled], dtype=np.int64), lengths)),
+        pa.array(type_names, pa.string()).take(pa.array(type_code)),
         pa.array(frame),
         pa.array(frame_times(frame, target_fps)),
     ]
-    for name in schema.modalities:
-        arrays.append(fixed_list(np.concatenate(cols[name]), np.concatenate(pres[name])))
-    return pa.Table.from_arrays(arrays, schema=arrow_schema)
+    for name, mod in schema.modalities.items():
+        if not any(name in data for _, _, data, _ in resampled):  # no agent has it: all null, nothing to copy
+            arrays.append(_null_list(n, mod.size))
+            continue
+        values = np.concatenate([data[name] if name in data else np.zeros((len(f), mod.size), dtype=np.float32)
+                                 for _, f, data, _ in resampled])
+        present = np.concatenate([p[name] if name in p else np.zeros(len(f), dtype=bool) for _, f, _, p in resampled])
+        arrays.append(fixed_list(values, present))
+    return pa.Table.from_arrays(arrays, schema=out_schema)
 
 
 def check_span(seq: Sequence, target_fps: Fraction) -> None:
@@ -84,6 +140,8 @@ def check_span(seq: Sequence, target_fps: Fraction) -> None:
     if not tracks:
         return
     first, last = min(int(f[0]) for f in tracks), max(int(f[-1]) for f in tracks)
+    if last - first <= limit and target_fps <= seq.source_fps:  # no more track frames than source frames
+        return
     span = Fraction(last - first) * Fraction(target_fps) / Fraction(seq.source_fps)
     if span > limit:
         raise FormatError(f"sequence {seq.name!r} spans source frames {first}..{last}, {float(span):.4g} frames at "

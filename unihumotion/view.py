@@ -29,13 +29,13 @@ import pyarrow.parquet as pq
 
 from .atomic import write_text_atomic
 from .errors import UnihumotionError
-from .schema import FrameSetting, exact_fps, fps_label, get_schema
+from .schema import FrameSetting, exact_fps, fps_label, get_schema, model_modalities
 from .tables import DenseSequence, frame_times, table_to_dense
 
 if TYPE_CHECKING:
     from .reader import UnifiedDataset
 
-MODALITIES = ("traj", "bbox3d", "bbox2d", "pose3d", "pose2d")
+MODALITIES = model_modalities()
 MAX_VALUES = 3_000_000  # numbers of track data in one page (about 20 MB of JSON)
 MAX_PRED_VALUES = 1_000_000  # numbers of predictions in one page
 MAX_STEP = 10  # the coarsest subsampling before a sequence is refused

@@ -6,10 +6,14 @@ from fractions import Fraction
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
-from .schema import FrameSetting, get_schema
-from .sequence import SourceScene
-from .tables import RowLookup
+from .schema import FrameSetting
+from .sequence import SourceScene, SourceScenes
+from .tables import RowLookup, arrow_schema, constant_strings
+
+WINDOW_INPUT = ["dataset", "split", "sequence", "agent", "frame", "traj"]
+"""The track columns :func:`window_table` reads (what a conversion or a window rebuild selects for it)."""
 
 
 def window_table(tracks: pa.Table, setting: FrameSetting, track_fps: Fraction, stride: int = 1) -> pa.Table:
@@ -18,14 +22,13 @@ def window_table(tracks: pa.Table, setting: FrameSetting, track_fps: Fraction, s
     Window frames are ``start_frame + i * step`` (track frames) for i < obs_frames + pred_frames, with
     ``step = track_fps / setting.fps`` (refused unless whole). ``stride`` keeps start frames divisible by it.
     """
-    schema = get_schema()
-    out_schema = schema.window_arrow_schema()
+    out_schema = arrow_schema("window")
     step = setting.step_at(track_fps)
     length = setting.obs_frames + setting.pred_frames
-    span = (length - 1) * step
     if tracks.num_rows == 0:
         return out_schema.empty_table()
-    seq = tracks.column("sequence").to_numpy(zero_copy_only=False)
+    names = pc.dictionary_encode(tracks.column("sequence").combine_chunks())  # the sequence names as codes
+    seq = names.indices.to_numpy(zero_copy_only=False)
     agent = tracks.column("agent").to_numpy()
     frame = tracks.column("frame").to_numpy()
     traj = tracks.column("traj")
@@ -36,7 +39,43 @@ def window_table(tracks: pa.Table, setting: FrameSetting, track_fps: Fraction, s
     # group rows by (sequence, agent): rows are sorted, so boundaries are where either changes
     change = np.flatnonzero((seq[1:] != seq[:-1]) | (agent[1:] != agent[:-1])) + 1
     starts = np.concatenate([[0], change])
-    ends = np.concatenate([change, [len(seq)]])
+    if step == 1:
+        seq_idx, ego, start = _contiguous_windows(starts, agent, frame, has, length)
+        keep = start % stride == 0
+        seq_idx, ego, start = seq_idx[keep], ego[keep], start[keep]
+    else:
+        seq_idx, ego, start = _strided_windows(starts, agent, frame, has, length, step, stride)
+    if not len(start):
+        return out_schema.empty_table()
+    order = np.lexsort((start, ego, seq_idx))
+    return pa.Table.from_arrays(
+        _window_columns(dataset, split, names.dictionary.take(pa.array(seq[seq_idx[order]])), ego[order],
+                        start[order], setting),
+        schema=out_schema)
+
+
+def _contiguous_windows(starts: np.ndarray, agent: np.ndarray, frame: np.ndarray, has: np.ndarray,
+                        length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Windows of ``length`` consecutive frames (step 1) of all groups at once: (group's first row, ego, start).
+
+    Frames increase within a group, so a present row starts a window exactly when the present row
+    ``length - 1`` further on belongs to the same group and lies ``length - 1`` frames later."""
+    first_row = np.zeros(len(agent), dtype=np.int64)
+    first_row[starts] = 1
+    group = np.cumsum(first_row) - 1
+    rows = np.flatnonzero(has)
+    g, f = group[rows], frame[rows]
+    last = np.arange(len(rows) - length + 1)
+    ok = (g[last] == g[last + length - 1]) & (f[last + length - 1] - f[last] == length - 1)
+    first = rows[last[ok]]
+    return starts[group[first]], agent[first], frame[first]
+
+
+def _strided_windows(starts: np.ndarray, agent: np.ndarray, frame: np.ndarray, has: np.ndarray, length: int,
+                     step: int, stride: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Windows of ``length`` frames ``step`` apart, group by group: (group's first row, ego, start)."""
+    span = (length - 1) * step
+    ends = np.concatenate([starts[1:], [len(agent)]])
     out_seq, out_ego, out_start = [], [], []
     for s, e in zip(starts, ends):
         f, ok = frame[s:e][has[s:e]], None
@@ -61,24 +100,19 @@ def window_table(tracks: pa.Table, setting: FrameSetting, track_fps: Fraction, s
                 out_ego.append(np.full(len(ok), agent[s], dtype=np.int64))
                 out_seq.append(np.full(len(ok), s, dtype=np.int64))
     if not out_start:
-        return out_schema.empty_table()
-    start = np.concatenate(out_start)
-    ego = np.concatenate(out_ego)
-    seq_idx = np.concatenate(out_seq)
-    order = np.lexsort((start, ego, seq_idx))
-    return pa.Table.from_arrays(
-        _window_columns(dataset, split, seq[seq_idx[order]].tolist(), ego[order], start[order], setting),
-        schema=out_schema)
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty
+    return np.concatenate(out_seq), np.concatenate(out_ego), np.concatenate(out_start)
 
 
-def _window_columns(dataset: str, split: str, sequences: list[str], ego: np.ndarray, start: np.ndarray,
+def _window_columns(dataset: str, split: str, sequences: list[str] | pa.Array, ego: np.ndarray, start: np.ndarray,
                     setting: FrameSetting) -> list[pa.Array]:
     """The schema's window columns, in order, for windows (sequences[i], ego[i], start[i]) of one setting."""
     n = len(ego)
     return [
-        pa.array([dataset] * n, pa.string()),
-        pa.array([split] * n, pa.string()),
-        pa.array(sequences, pa.string()),
+        constant_strings(dataset, n),
+        constant_strings(split, n),
+        sequences if isinstance(sequences, pa.Array) else pa.array(sequences, pa.string()),
         pa.array(ego, pa.int64()),
         pa.array(start, pa.int64()),
         pa.array(np.full(n, setting.obs_frames, dtype=np.int64)),
@@ -96,7 +130,24 @@ def ego_on_every_frame(lookup: RowLookup, sequence: np.ndarray, ego: np.ndarray,
     return ok
 
 
-def scene_table(scenes: list[SourceScene], sequence: str, tracks: pa.Table, setting: FrameSetting,
+def _on_every_frame(agent: np.ndarray, frame: np.ndarray, ego: np.ndarray, start: np.ndarray, length: int,
+                    step: int) -> np.ndarray:
+    """Whether each ego has a row among (``agent``, ``frame``) on all ``length`` frames ``start + i * step``
+    (one sequence: :func:`ego_on_every_frame` without a lookup over several sequences)."""
+    if len(agent) == 0:
+        return np.zeros(len(ego), dtype=bool)
+    ids, code = np.unique(agent, return_inverse=True)
+    span = int(frame.max()) + 1
+    keys = np.sort(code.astype(np.int64) * span + frame)
+    ego_code = np.clip(np.searchsorted(ids, ego), 0, len(ids) - 1)
+    frames = start[:, None] + np.arange(length, dtype=np.int64) * step
+    q = ego_code[:, None] * span + frames
+    pos = np.clip(np.searchsorted(keys, q), 0, len(keys) - 1)
+    found = (keys[pos] == q) & (frames >= 0) & (frames < span)
+    return (ids[ego_code] == ego) & found.all(axis=1)
+
+
+def scene_table(scenes: list[SourceScene] | SourceScenes, sequence: str, tracks: pa.Table, setting: FrameSetting,
                 track_fps: Fraction, source_fps: Fraction) -> tuple[pa.Table, int]:
     """The source's own benchmark scenes as windows of ``setting`` (window columns + scene columns).
 
@@ -104,24 +155,26 @@ def scene_table(scenes: list[SourceScene], sequence: str, tracks: pa.Table, sett
     settings get no scenes. Returns the table and how many fitting scenes were dropped because the ego's
     trajectory is missing on some frame (e.g. cut by ``--max-gap``).
     """
-    schema = get_schema()
-    out_schema = schema.scene_arrow_schema()
+    out_schema = arrow_schema("scene")
     length = setting.obs_frames + setting.pred_frames
-    fit = [s for s in scenes if s.length == length] if Fraction(setting.fps) == Fraction(source_fps) else []
-    if not fit or tracks.num_rows == 0:
+    cols = scenes if isinstance(scenes, SourceScenes) else SourceScenes.of(scenes)
+    fit = np.flatnonzero(cols.length == length) if Fraction(setting.fps) == Fraction(source_fps) else []
+    if not len(fit) or tracks.num_rows == 0:
         return out_schema.empty_table(), 0
     step = setting.step_at(track_fps)
-    ego = np.array([s.ego for s in fit], dtype=np.int64)
-    start = np.array([s.start for s in fit], dtype=np.int64) * step
-    has = np.asarray(tracks.column("traj").is_valid().to_numpy(zero_copy_only=False), dtype=bool)
-    lookup = RowLookup(tracks.column("sequence").to_numpy(zero_copy_only=False), tracks.column("agent").to_numpy(),
-                       tracks.column("frame").to_numpy(), has)
-    ok = ego_on_every_frame(lookup, np.full(len(fit), sequence, dtype=object), ego, start, length, step)
-    kept = [s for s, k in zip(fit, ok) if k]
+    ego = cols.ego[fit]
+    start = cols.start[fit] * step
+    keep = np.asarray(tracks.column("traj").is_valid().to_numpy(zero_copy_only=False), dtype=bool)
+    keep &= np.asarray(pc.equal(tracks.column("sequence"), sequence).to_numpy(zero_copy_only=False), dtype=bool)
+    ok = _on_every_frame(tracks.column("agent").to_numpy()[keep], tracks.column("frame").to_numpy()[keep],
+                         ego, start, length, step)
+    kept = fit[ok]
+    sub_tags = pa.ListArray.from_arrays(pa.array(cols.sub_tag_offsets, pa.int32()), pa.array(cols.sub_tag_values),
+                                        type=out_schema.field("sub_tags").type)
     dataset, split = tracks.column("dataset")[0].as_py(), tracks.column("split")[0].as_py()
     columns = _window_columns(dataset, split, [sequence] * len(kept), ego[ok], start[ok], setting) + [
-        pa.array([s.scene_id for s in kept], pa.int64()),
-        pa.array([s.tag for s in kept], pa.int64()),
-        pa.array([list(s.sub_tags) for s in kept], out_schema.field("sub_tags").type),
+        pa.array(cols.scene_id[kept], pa.int64()),
+        pa.array(cols.tag[kept], pa.int64()),
+        sub_tags.take(pa.array(kept)),
     ]
     return pa.Table.from_arrays(columns, schema=out_schema), int((~ok).sum())

@@ -51,10 +51,12 @@ def run_episode(episode: Episode, predictor: Predictor, params: RobotParams | No
     min_gap, discomfort, outcome, k = math.inf, 0, "timeout", 0
     for k in range(steps):
         humans = episode.humans[k]
-        pred, t_ms = timed(predictor, episode.humans[: k + 1], episode, k)
+        pred, weights, t_ms = timed(predictor, episode.humans[: k + 1], episode, k)
         if predictor.name != "none":
             ms.append(t_ms)
-        vel = robot_velocity(pos, vel, episode.robot_goal, humans, dt, params, pred, predictor.times, RADIUS)
+        vel = robot_velocity(pos, vel, episode.robot_goal, humans, dt, params, pred, predictor.times, RADIUS, weights)
+        if pred is not None and pred.ndim == 4:  # the animation draws each human's most likely future
+            pred = pred[np.arange(len(pred)), weights.argmax(1)]
         new = pos + vel * dt
         gaps = step_gaps(pos, new, humans, episode.humans[k + 1], params.radius, RADIUS)
         gap = float(gaps.min(initial=math.inf))

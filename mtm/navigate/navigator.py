@@ -65,22 +65,26 @@ def collides(r0: np.ndarray, r1: np.ndarray, h0: np.ndarray, h1: np.ndarray, rob
     return bool((step_gaps(r0, r1, h0, h1, robot_radius, human_radius) < 0).any())
 
 
-def _push(x: np.ndarray, others: np.ndarray, p: RobotParams, human_radius: float) -> np.ndarray:
-    """Repulsions (P, 2) on points ``x`` (P, 2), each summed over its row of humans ``others`` (P, N, 2); a NaN
-    position (an absent prediction) pushes nothing."""
+def _push(x: np.ndarray, others: np.ndarray, p: RobotParams, human_radius: float,
+          weights: np.ndarray | None = None) -> np.ndarray:
+    """Repulsions (P, 2) on points ``x`` (P, 2), each summed over its row of humans ``others`` (P, N, 2), each
+    human's push times its ``weights`` (N,) if given; a NaN position (an absent prediction) pushes nothing."""
     ok = np.isfinite(others).all(-1)
     diff = x[:, None, :] - np.where(ok[..., None], others, 0.0)
     dist = np.maximum(np.hypot(diff[..., 0], diff[..., 1]), 1e-6)
     mag = np.where(ok, p.strength * np.exp((p.radius + human_radius - dist) / p.range), 0.0)
+    if weights is not None:
+        mag = mag * weights
     return (mag[..., None] * diff / dist[..., None]).sum(1)
 
 
 def robot_velocity(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, humans: np.ndarray, dt: float,
                    params: RobotParams, predicted: np.ndarray | None = None, pred_times: np.ndarray | None = None,
-                   human_radius: float = RADIUS) -> np.ndarray:
+                   human_radius: float = RADIUS, mode_weights: np.ndarray | None = None) -> np.ndarray:
     """The robot's velocity (2,) for the next step, from its position and velocity, the goal, the humans' current
     positions (N, 2) and, optionally, their predicted positions (N, H, 2) at ``pred_times`` (H,) seconds ahead
-    (NaN entries are ignored)."""
+    (NaN entries are ignored). Several futures per human are (N, M, H, 2) with ``mode_weights`` (N, M), each row
+    summing to one: a human's predicted push is then the weighted mean of its futures' pushes."""
     to_goal = goal - pos
     dist = float(np.hypot(*to_goal))
     desired = to_goal / dist * min(params.v_pref, dist / dt) if dist > 1e-9 else np.zeros(2)
@@ -96,9 +100,14 @@ def robot_velocity(pos: np.ndarray, vel: np.ndarray, goal: np.ndarray, humans: n
         speed = float(np.hypot(*vel))
         travel = np.minimum(tau * speed, dist)  # it will not go past its goal
         ahead = pos[None, :] + (travel / max(speed, 1e-9))[:, None] * vel[None, :]  # (H, 2)
-        points = np.concatenate([pos[None, :], ahead])  # (1 + H, 2)
-        others = np.concatenate([humans[None], np.transpose(predicted, (1, 0, 2))])  # (1 + H, N, 2)
-        force = force + (w[:, None] * _push(points, others, params, human_radius)).sum(0)
+        if predicted.ndim == 3:  # one future per human
+            predicted, mode_weights = predicted[:, None], np.ones((len(predicted), 1))
+        elif mode_weights is None:
+            mode_weights = np.full(predicted.shape[:2], 1.0 / predicted.shape[1])
+        futures = np.transpose(predicted, (2, 0, 1, 3)).reshape(len(tau), -1, 2)  # (H, N M, 2)
+        now = _push(pos[None, :], humans[None], params, human_radius)[0]
+        later = _push(ahead, futures, params, human_radius, np.asarray(mode_weights, float).reshape(-1))  # (H, 2)
+        force = force + w[0] * now + (w[1:, None] * later).sum(0)
     return _clip(vel + dt * force, params.v_pref)
 
 

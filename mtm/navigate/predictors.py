@@ -24,6 +24,7 @@ from unihumotion.schema import get_schema
 from .scenario import Episode
 
 PREDICTORS = ("none", "cv", "oracle", "mtm")
+MODES = ("best", "all")  # what of an mtm forecast the robot is given
 
 
 def resample_history(history: np.ndarray, dt: float, fps: float, frames: int) -> np.ndarray:
@@ -78,6 +79,10 @@ class Predictor:
         """Predicted positions (N, H, 2) at ``self.times`` ahead, from ``history`` (step + 1, N, 2)."""
         return None
 
+    def forecast(self, history: np.ndarray, episode: Episode, step: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """What the robot is given: positions (N, H, 2), or (N, M, H, 2) with weights (N, M) for several futures."""
+        return self.predict(history, episode, step), None
+
 
 class _Setting(Predictor):
     def __init__(self, setting: str = "trajnetpp", obs_frames: int | None = None, pred_frames: int | None = None,
@@ -112,12 +117,17 @@ class Oracle(_Setting):
 
 
 class MultiTransmotionPredictor(_Setting):
-    """A checkpoint's best-scored trajectory mode for every human, each human the ego of one scene whose other
-    agents are the other humans (the robot is not shown: the humans never see it)."""
+    """A checkpoint's trajectory modes for every human, each human the ego of one scene whose other agents are the
+    other humans (the robot is not shown: the humans never see it). ``modes="all"`` (the default: fewer collisions in
+    docs/navigation.md) gives the robot every mode, weighted by the model's probabilities; ``"best"`` the best-scored
+    mode alone."""
 
     name = "mtm"
 
-    def __init__(self, checkpoint: str | Path, threads: int = 1):
+    def __init__(self, checkpoint: str | Path, threads: int = 1, modes: str = "all"):
+        if modes not in MODES:
+            raise UnihumotionError(f"unknown modes {modes!r}; known: {', '.join(MODES)}")
+        self.modes = modes
         from ..checkpoint import load_checkpoint, model_from_checkpoint
 
         ck = load_checkpoint(checkpoint)
@@ -139,8 +149,18 @@ class MultiTransmotionPredictor(_Setting):
         if threads:
             torch.set_num_threads(threads)
 
-    @torch.no_grad()
     def predict(self, history: np.ndarray, episode: Episode, step: int) -> np.ndarray:
+        positions, probs = self._modes(history, episode, step)
+        return positions[np.arange(len(positions)), probs.argmax(1)]  # (N, Tp, 2)
+
+    def forecast(self, history: np.ndarray, episode: Episode, step: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        if self.modes == "best":
+            return self.predict(history, episode, step), None
+        return self._modes(history, episode, step)
+
+    @torch.no_grad()
+    def _modes(self, history: np.ndarray, episode: Episode, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """Every mode (N, K, Tp, 2) in world coordinates and its probability (N, K)."""
         from unihumotion.reader import WindowBatch
 
         from ..data import prepare
@@ -160,13 +180,13 @@ class MultiTransmotionPredictor(_Setting):
         b = prepare(wb, self.cfg, modalities=("traj",))
         out = self.model(b)
         world = to_world(b, out["traj"])  # (N, Tp, K, 2)
-        best = out["scores"].argmax(1)
-        pred = world[torch.arange(n), :, best]  # (N, Tp, 2)
-        return pred.double().numpy()
+        probs = torch.softmax(out["scores"].double(), dim=1)  # (N, K)
+        return world.double().permute(0, 2, 1, 3).numpy(), probs.numpy()
 
 
-def make_predictor(name: str, checkpoint: str | Path | None = None, setting: str = "trajnetpp") -> Predictor:
-    """One of :data:`PREDICTORS`; ``mtm`` needs a checkpoint."""
+def make_predictor(name: str, checkpoint: str | Path | None = None, setting: str = "trajnetpp",
+                   modes: str = "all") -> Predictor:
+    """One of :data:`PREDICTORS`; ``mtm`` needs a checkpoint (``modes``: what of it the robot is given)."""
     if name == "none":
         return Predictor()
     if name == "cv":
@@ -176,16 +196,17 @@ def make_predictor(name: str, checkpoint: str | Path | None = None, setting: str
     if name == "mtm":
         if checkpoint is None:
             raise UnihumotionError("--predictor mtm needs --checkpoint")
-        return MultiTransmotionPredictor(checkpoint)
+        return MultiTransmotionPredictor(checkpoint, modes=modes)
     raise UnihumotionError(f"unknown predictor {name!r}; known: {', '.join(PREDICTORS)}")
 
 
-def timed(predictor: Predictor, history: np.ndarray, episode: Episode, step: int) -> tuple[np.ndarray | None, float]:
-    """The prediction and the milliseconds it took."""
+def timed(predictor: Predictor, history: np.ndarray, episode: Episode,
+          step: int) -> tuple[np.ndarray | None, np.ndarray | None, float]:
+    """The forecast (positions, mode weights) and the milliseconds it took."""
     t0 = time.perf_counter()
-    out = predictor.predict(history, episode, step)
-    return out, 1000.0 * (time.perf_counter() - t0)
+    positions, weights = predictor.forecast(history, episode, step)
+    return positions, weights, 1000.0 * (time.perf_counter() - t0)
 
 
-__all__ = ["PREDICTORS", "ConstantVelocity", "MultiTransmotionPredictor", "Oracle", "Predictor", "future_at", "positions_at",
+__all__ = ["MODES", "PREDICTORS", "ConstantVelocity", "MultiTransmotionPredictor", "Oracle", "Predictor", "future_at", "positions_at",
            "make_predictor", "resample_history", "timed"]
