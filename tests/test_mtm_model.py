@@ -32,7 +32,6 @@ def tiny_cfg(k: int = 4) -> Config:
     m = cfg.model
     m.d_model, m.n_heads, m.d_ff, m.dropout, m.cmt_layers, m.social_layers, m.k_modes = 32, 2, 64, 0.0, 2, 2, k
     m.cv_anchor = m.heading_frame = False  # the paper's mechanism (the CPU defaults' anchor and frame have own tests)
-    m.cv_anchor = m.heading_frame = False  # the translation-only ego frame these tests reason in (tests turn them on)
     cfg.train.neighbours = 3
     return cfg
 

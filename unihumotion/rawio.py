@@ -310,7 +310,7 @@ def number_tokens(text: bytes, json_numbers: bool = False) -> NumberTokens | Non
     return NumberTokens(start - 1, end - 1, integer, int_value, value)
 
 
-def line_chunks(data: bytes, size: int = 1 << 20) -> Iterator[tuple[int, bytes]]:
+def line_chunks(data: bytes, size: int = 1 << 18) -> Iterator[tuple[int, bytes]]:
     """``data`` in pieces of about ``size`` bytes that end after a newline (or at the end), each with the number
     of lines before it: bulk parsers work piece by piece, so their memory stays bounded."""
     pos = lines = 0
