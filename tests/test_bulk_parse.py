@@ -170,3 +170,23 @@ def test_eth_ucy_official_layouts_take_the_bulk_path(tmp_path):
     eth_ucy.EthUcyConverter.synthesize(tmp_path, seed=1, size=1, frames=40, agents=4)
     for path, columns in ((next(tmp_path.glob("*.txt")), 4), (next(tmp_path.rglob("obsmat.txt")), 8)):
         assert eth_ucy._read_numeric_bulk(path.read_bytes(), columns) is not None, path
+
+
+def test_bulk_parse_across_pieces(tmp_path, monkeypatch):
+    """Files longer than one piece of the bulk parsers keep their line numbers and values across the cuts."""
+    from functools import partial
+
+    from unihumotion import rawio
+
+    trajnetpp.TrajnetppConverter.synthesize(tmp_path, seed=4, size=1, frames=40, agents=4)
+    eth_ucy.EthUcyConverter.synthesize(tmp_path, seed=4, size=1, frames=40, agents=4)
+    tp, txt = next(tmp_path.glob("*.ndjson")), next(tmp_path.glob("*.txt"))
+    (tmp_path / "gaps.ndjson").write_bytes(b"\n\n" + tp.read_bytes().replace(b"\n", b"\n\n", 7))
+    whole = trajnetpp._parse_bulk((tmp_path / "gaps.ndjson").read_bytes()), eth_ucy._read_numeric_bulk(txt.read_bytes(), 4)
+    for module in (trajnetpp, eth_ucy):
+        monkeypatch.setattr(module, "line_chunks", partial(rawio.line_chunks, size=100))
+    pieces = trajnetpp._parse_bulk((tmp_path / "gaps.ndjson").read_bytes()), eth_ucy._read_numeric_bulk(txt.read_bytes(), 4)
+    _same_records(pieces[0], whole[0])
+    _same_records(pieces[0], trajnetpp._parse_lines(tmp_path / "gaps.ndjson"))
+    assert all(np.array_equal(a, b) for a, b in zip(pieces[1], whole[1]))
+    assert all(np.array_equal(a, b) for a, b in zip(pieces[1], eth_ucy._read_numeric_lines(txt, 4)))

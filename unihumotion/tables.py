@@ -64,11 +64,14 @@ def _zeros(n: int, size: int) -> np.ndarray:
 
 
 _CONSTANT_COLUMNS: dict[tuple, pa.Array] = {}
+_REUSED_ROWS = 4096  # columns of short sequences only: those are many, and each costs little memory
 
 
-def _reused(key: tuple, make: Callable[[], pa.Array]) -> pa.Array:
-    """An immutable column made once for ``key`` and shared by the sequences that need the same one (many short
-    sequences of one length, as NBA's, need the same all-null modality columns and the same dataset column)."""
+def _reused(key: tuple, n: int, make: Callable[[], pa.Array]) -> pa.Array:
+    """An immutable column of ``n`` rows made once for ``key`` and shared by the short sequences that need the
+    same one (NBA's 30-frame samples need the same all-null modality columns, dataset and agent type columns)."""
+    if n > _REUSED_ROWS:
+        return make()
     column = _CONSTANT_COLUMNS.get(key)
     if column is None:
         if len(_CONSTANT_COLUMNS) >= 256:
@@ -77,14 +80,43 @@ def _reused(key: tuple, make: Callable[[], pa.Array]) -> pa.Array:
     return column
 
 
+_LONG_COLUMNS: dict[tuple, pa.Array] = {}
+
+
+def _prefix(key: tuple, n: int, make: Callable[[int], pa.Array]) -> pa.Array:
+    """The first ``n`` rows of a column that holds one value on every row, as a slice of one long column kept for
+    ``key`` (made by ``make(rows)``, longer when needed): every table that holds this value shares its buffers, so
+    the window indexes a conversion keeps until its end do not repeat them."""
+    column = _LONG_COLUMNS.get(key)
+    if column is None or len(column) < n:
+        if len(_LONG_COLUMNS) >= 64:
+            _LONG_COLUMNS.clear()
+        column = _LONG_COLUMNS[key] = make(max(n, 2 * len(column) if column is not None else n, 1024))
+    return column.slice(0, n)
+
+
 def constant_strings(value: str, n: int) -> pa.Array:
     """A string column holding ``value`` ``n`` times."""
-    return _reused(("str", value, n), lambda: pa.repeat(pa.scalar(value, pa.string()), n))
+    return _prefix(("str", value), n, lambda rows: pa.repeat(pa.scalar(value, pa.string()), rows))
+
+
+def constant_numbers(value: int | float, n: int) -> pa.Array:
+    """An int64 (int ``value``) or float64 column holding ``value`` ``n`` times."""
+    dtype = np.int64 if isinstance(value, int) else np.float64
+    return _prefix(("num", dtype, value), n, lambda rows: pa.array(np.full(rows, value, dtype=dtype)))
 
 
 def _null_list(n: int, size: int) -> pa.FixedSizeListArray:
     """``n`` null rows of a fixed_size_list<float32>[size], exactly as :func:`fixed_list` makes them."""
-    return _reused(("null", n, size), lambda: fixed_list(_zeros(n, size), np.zeros(n, dtype=bool), copy=False))
+    return _prefix(("null", size), n, lambda rows: fixed_list(_zeros(rows, size), np.zeros(rows, dtype=bool),
+                                                               copy=False))
+
+
+def _agent_types(runs: tuple[tuple[str, int], ...]) -> pa.Array:
+    """The agent_type column of (type, rows) runs."""
+    names = sorted({t for t, _ in runs})
+    codes = np.repeat(np.array([names.index(t) for t, _ in runs]), [k for _, k in runs])
+    return pa.array(names, pa.string()).take(pa.array(codes))
 
 
 def sequence_table(seq: Sequence, target_fps: Fraction, max_gap: int = 2) -> pa.Table:
@@ -111,14 +143,13 @@ def sequence_table(seq: Sequence, target_fps: Fraction, max_gap: int = 2) -> pa.
     lengths = np.array([len(f) for _, f, _, _ in resampled], dtype=np.int64)
     n = int(lengths.sum())
     frame = np.concatenate([f for _, f, _, _ in resampled])
-    type_names = sorted({t.agent_type for t, _, _, _ in resampled})
-    type_code = np.repeat(np.array([type_names.index(t.agent_type) for t, _, _, _ in resampled]), lengths)
+    runs = tuple((t.agent_type, len(f)) for t, f, _, _ in resampled)  # the agent type column, run by run
     arrays = [
         constant_strings(seq.dataset, n),
         constant_strings(seq.split, n),
         pa.repeat(pa.scalar(seq.name, pa.string()), n),
         pa.array(np.repeat(np.array([t.agent for t, _, _, _ in resampled], dtype=np.int64), lengths)),
-        pa.array(type_names, pa.string()).take(pa.array(type_code)),
+        _reused(("types", runs), n, lambda: _agent_types(runs)),
         pa.array(frame),
         pa.array(frame_times(frame, target_fps)),
     ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from fractions import Fraction
 
 import numpy as np
@@ -10,7 +11,7 @@ import pyarrow.compute as pc
 
 from .schema import FrameSetting
 from .sequence import SourceScene, SourceScenes
-from .tables import RowLookup, arrow_schema, constant_strings
+from .tables import RowLookup, arrow_schema, constant_numbers, constant_strings
 
 WINDOW_INPUT = ["dataset", "split", "sequence", "agent", "frame", "traj"]
 """The track columns :func:`window_table` reads (what a conversion or a window rebuild selects for it)."""
@@ -24,7 +25,7 @@ def window_table(tracks: pa.Table, setting: FrameSetting, track_fps: Fraction, s
     """
     out_schema = arrow_schema("window")
     step = setting.step_at(track_fps)
-    length = setting.obs_frames + setting.pred_frames
+    length = sum(_horizons(setting))
     if tracks.num_rows == 0:
         return out_schema.empty_table()
     names = pc.dictionary_encode(tracks.column("sequence").combine_chunks())  # the sequence names as codes
@@ -105,6 +106,12 @@ def _strided_windows(starts: np.ndarray, agent: np.ndarray, frame: np.ndarray, h
     return np.concatenate(out_seq), np.concatenate(out_ego), np.concatenate(out_start)
 
 
+@functools.lru_cache(maxsize=64)
+def _horizons(setting: FrameSetting) -> tuple[int, int]:
+    """(obs_frames, pred_frames) of a setting, worked out once (they are Fraction arithmetic)."""
+    return setting.obs_frames, setting.pred_frames
+
+
 def _window_columns(dataset: str, split: str, sequences: list[str] | pa.Array, ego: np.ndarray, start: np.ndarray,
                     setting: FrameSetting) -> list[pa.Array]:
     """The schema's window columns, in order, for windows (sequences[i], ego[i], start[i]) of one setting."""
@@ -115,9 +122,9 @@ def _window_columns(dataset: str, split: str, sequences: list[str] | pa.Array, e
         sequences if isinstance(sequences, pa.Array) else pa.array(sequences, pa.string()),
         pa.array(ego, pa.int64()),
         pa.array(start, pa.int64()),
-        pa.array(np.full(n, setting.obs_frames, dtype=np.int64)),
-        pa.array(np.full(n, setting.pred_frames, dtype=np.int64)),
-        pa.array(np.full(n, float(setting.fps))),
+        constant_numbers(_horizons(setting)[0], n),
+        constant_numbers(_horizons(setting)[1], n),
+        constant_numbers(float(setting.fps), n),
     ]
 
 
@@ -156,7 +163,7 @@ def scene_table(scenes: list[SourceScene] | SourceScenes, sequence: str, tracks:
     trajectory is missing on some frame (e.g. cut by ``--max-gap``).
     """
     out_schema = arrow_schema("scene")
-    length = setting.obs_frames + setting.pred_frames
+    length = sum(_horizons(setting))
     cols = scenes if isinstance(scenes, SourceScenes) else SourceScenes.of(scenes)
     fit = np.flatnonzero(cols.length == length) if Fraction(setting.fps) == Fraction(source_fps) else []
     if not len(fit) or tracks.num_rows == 0:
