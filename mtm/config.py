@@ -120,6 +120,10 @@ class ModelConfig:
     # joint's offsets from its last observed position at N knots evenly spread over the predicted horizon (linear in
     # between, 0 at the last observation): far fewer tokens, and a zero-velocity anchor in either pose_mode
     pose_query_knots: int = 0
+    # 0: one observed pose token per (frame, joint), as the paper. N > 0: one per joint, carrying its last observed
+    # position and its offsets from it at N times back over the pose observation (pose_obs_seconds), spaced
+    # quadratically (denser near the present): a long history for the price of one token per joint
+    pose_history_knots: int = 0
 
     def resolved(self) -> ModelConfig:
         """Copy with schema-dependent zeros filled in."""
@@ -222,6 +226,7 @@ class Config:
             (1 <= m.max_agents <= 4096, "model.max_agents must be in [1, 4096]"),
             (m.pose_obs_seconds >= 0 and m.pose_pred_seconds >= 0, "model.pose_obs/pred_seconds must be >= 0"),
             (m.pose_query_knots >= 0, "model.pose_query_knots must be >= 0"),
+            (m.pose_history_knots >= 0, "model.pose_history_knots must be >= 0"),
             (m.pixel_scale > 0, "model.pixel_scale must be > 0"),
             (0.0 <= m.dropout < 1.0, "model.dropout must be in [0, 1)"),
             (set(m.modalities) <= set(MODALITIES) and "traj" in m.modalities,

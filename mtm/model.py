@@ -3,7 +3,9 @@
 Reads top to bottom (``MultiTransmotion.forward`` calls one method per step):
   1. ``token_validity``: which tokens exist: absent frames, missing joints, missing modalities, the ``inputs``
      restriction and, in training, the pre-training masks;
-  2. ``agent_tokens``: every (agent, modality, frame[, joint]) is one token slot; future steps are query slots;
+  2. ``agent_tokens``: every (agent, modality, frame[, joint]) is one token slot; future steps are query slots
+     (with ``model.pose_history_knots``, observed 3D pose is one slot per joint, carrying its motion over the whole
+     pose observation);
   3. ``cross_modality``: a token is a modality-specific linear map of its coordinates, plus a bi-directional time
      encoding on the 50 fps grid, plus a joint-identity embedding (pose) or an agent-identity embedding
      (trajectory). Only the existing tokens are packed per agent (agents bucketed by token count, padded to the
@@ -20,6 +22,7 @@ frames, Tpo/Tpp observed/predicted pose frames, J joints, d hidden size, H heads
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -61,6 +64,23 @@ def knot_weights(n_frames: int, knots: int) -> Tensor:
     w[rows, lo.long()] = 1 - f
     w[rows, lo.long() + 1] += f
     return w[:, 1:].float()
+
+
+@functools.lru_cache(maxsize=32)
+def history_weights(n_frames: int, knots: int) -> Tensor:
+    """(knots, n_frames) linear-interpolation weights of the observed frames at ``knots`` times back from the last
+    one: knot k (1-based) lies (k / knots)**2 of the observation's span back, so the knots are densest near the
+    present and the last one is the first observed frame."""
+    back = (n_frames - 1) * (torch.arange(1, knots + 1, dtype=torch.float64) / knots) ** 2  # frames back
+    u = (n_frames - 1) - back  # position among the frames, [0, n_frames - 1]
+    lo = torch.floor(u).long().clamp(0, max(n_frames - 2, 0))
+    f = u - lo
+    w = torch.zeros(knots, n_frames, dtype=torch.float64)
+    rows = torch.arange(knots)
+    w[rows, lo] = 1 - f
+    if n_frames > 1:
+        w[rows, lo + 1] += f
+    return w.float()
 
 
 def stride(fps: float, max_fps: int) -> int:
@@ -134,7 +154,7 @@ class AgentTokens:
     time: Tensor  # (L,) index on the max_fps grid (obs: counting back from the last observation; future: forward)
     joint: Tensor  # (L,) joint identity: 0..J-1 3D joints, J..2J-1 2D joints, 2J none
     start: dict[int, int]  # first layout position of each type present
-    feat: Tensor  # (R, L, 18) coordinates, each type in its FEATURE_SLICES columns
+    feat: Tensor  # (R, L, f) coordinates, each type in its FEATURE_SLICES columns (f = 18 + 3 history knots)
     ok: Tensor  # (R, L) bool: the token exists
 
 
@@ -170,7 +190,10 @@ class MultiTransmotion(nn.Module):
         self.register_buffer("time_offset", torch.tensor([0] + sizes[:-1]).cumsum(0), persistent=False)
         self.register_buffer("is_social", torch.isin(torch.arange(N_TYPES), torch.tensor(SOCIAL_TYPES)),
                              persistent=False)
-        self.tokenizer = nn.Linear(N_FEATURES, d, bias=False)  # modality-specific linears, block-structured
+        # with pose_history_knots, a 3D-pose token also carries its joint's offsets at the history knots, in columns
+        # past the 18 of FEATURE_SLICES
+        self.n_features = N_FEATURES + 3 * cfg.pose_history_knots
+        self.tokenizer = nn.Linear(self.n_features, d, bias=False)  # modality-specific linears, block-structured
         self.type_emb = nn.Embedding(N_TYPES, d)  # their biases; for query types the learned query vector
         self.time_emb = nn.Embedding(sum(sizes), d)
         self.joint_emb = nn.Embedding(2 * J + 1, d, padding_idx=2 * J)  # 3D joints, 2D joints, none
@@ -264,12 +287,16 @@ class MultiTransmotion(nn.Module):
         # a per-joint query carries its joint's last observed value (the reference's "keep padding"; 0 in the
         # displacement representation, the current posture in the root-relative one)
         q_feat = b.x["pose3d"][:, :, -1:] if knots and "pose3d" in b.x else None
+        pose_x, pose_ok, n_po = b.x.get("pose3d"), valid.get("pose3d"), b.pose_obs_frames
+        if cfg.pose_history_knots and pose_x is not None and pose_ok is not None:
+            pose_x, pose_ok = self.pose_history(pose_x, pose_ok)  # one token per joint: (B, A, 1, J, f), (B, A, 1, J)
+            n_po = 1
         segments = [  # (type, number of frames, features (B, A, frames[, J], f) or None, valid (R, n) or None)
             (TRAJ_OBS, b.obs_frames, b.x["traj"], valid["traj"]),
             (TRAJ_QUERY, b.pred_frames, None, None),
             (BOX3D, b.obs_frames, b.x.get("bbox3d"), valid.get("bbox3d")),
             (BOX2D, b.obs_frames, b.x.get("bbox2d"), valid.get("bbox2d")),
-            (POSE3D_OBS, b.pose_obs_frames, b.x.get("pose3d"), valid.get("pose3d")),
+            (POSE3D_OBS, n_po, pose_x, pose_ok),
             (POSE3D_QUERY, n_pq, q_feat, None),
             (POSE2D_OBS, b.pose_obs_frames, b.x.get("pose2d"), valid.get("pose2d")),
         ]
@@ -284,27 +311,31 @@ class MultiTransmotion(nn.Module):
             kept.append(typ)
             start[typ] = sum(f.shape[1] for f in feats)
             if x is None:
-                feats.append(torch.zeros(R, n, N_FEATURES, device=dev))
+                feats.append(torch.zeros(R, n, self.n_features, device=dev))
             else:
                 lo, hi = FEATURE_SLICES[POSE3D_OBS if typ == POSE3D_QUERY else typ]
-                feats.append(F.pad(x[scene, agent].reshape(R, n, hi - lo), (lo, N_FEATURES - hi)))
+                if typ == POSE3D_OBS and n_po != b.pose_obs_frames:  # history tokens: 3D pose columns onwards
+                    hi = self.n_features
+                feats.append(F.pad(x[scene, agent].reshape(R, n, hi - lo), (lo, self.n_features - hi)))
             if typ == TRAJ_QUERY:
                 oks.append(torch.ones(R, n, dtype=torch.bool, device=dev))
             elif typ == POSE3D_QUERY:  # ego only
                 oks.append((agent == 0)[:, None] & pose_q[scene, :n_pq].reshape(R, n))
             else:
                 oks.append(ok[scene, agent].reshape(R, n))
-        typ_l, time_l, joint_l = self._layout(tuple(kept), b, n_pq, dev)
+        typ_l, time_l, joint_l = self._layout(tuple(kept), b, n_po, n_pq, dev)
         return AgentTokens(typ_l, time_l, joint_l, start, torch.cat(feats, 1), torch.cat(oks, 1))
 
-    def _layout(self, kept: tuple[int, ...], b: Batch, n_pq: int, dev: torch.device) -> tuple[Tensor, Tensor, Tensor]:
-        """(type, time, joint) (L,) of the kept segments; they depend only on the frame setting, so they are built
-        once per setting and device and reused."""
-        key = (kept, b.obs_frames, b.pred_frames, b.pose_obs_frames, n_pq, float(b.fps), str(dev))
+    def _layout(self, kept: tuple[int, ...], b: Batch, n_po: int, n_pq: int,
+                dev: torch.device) -> tuple[Tensor, Tensor, Tensor]:
+        """(type, time, joint) (L,) of the kept segments (``n_po`` / ``n_pq`` 3D-pose observation / query frames);
+        they depend only on the frame setting, so they are built once per setting and device and reused."""
+        key = (kept, b.obs_frames, b.pred_frames, b.pose_obs_frames, n_po, n_pq, float(b.fps), str(dev))
         if key not in self._layouts:
             cfg, J = self.cfg, self.cfg.num_joints
             obs_t, fut_t = grid_indices(b.obs_frames, b.pred_frames, b.fps, cfg.max_fps)
             pobs_t, pfut_t = grid_indices(b.pose_obs_frames, n_pq, b.fps, cfg.max_fps)
+            p3obs_t = grid_indices(n_po, 0, b.fps, cfg.max_fps)[0]
             if (b.obs_frames and int(obs_t[0]) >= self.n_obs_grid) or (b.pred_frames and int(fut_t[-1]) >= self.n_fut_grid):
                 raise ValueError(f"{b.obs_frames} observed / {b.pred_frames} predicted frames at {b.fps:g} fps exceed "
                                  f"the model's time tables ({cfg.max_obs_seconds:g} s / {cfg.max_pred_seconds:g} s)")
@@ -314,7 +345,7 @@ class MultiTransmotion(nn.Module):
                 TRAJ_QUERY: (fut_t, torch.full_like(fut_t, none)),
                 BOX3D: (obs_t, torch.full_like(obs_t, none)),
                 BOX2D: (obs_t, torch.full_like(obs_t, none)),
-                POSE3D_OBS: (pobs_t.repeat_interleave(J), joints.repeat(b.pose_obs_frames)),
+                POSE3D_OBS: (p3obs_t.repeat_interleave(J), joints.repeat(n_po)),
                 POSE3D_QUERY: (pfut_t.repeat_interleave(J), joints.repeat(n_pq)),
                 POSE2D_OBS: (pobs_t.repeat_interleave(J), J + joints.repeat(b.pose_obs_frames)),
             }
@@ -325,6 +356,18 @@ class MultiTransmotion(nn.Module):
                 self._layouts.clear()
             self._layouts[key] = (typ.to(dev), time.to(dev), joint.to(dev))
         return self._layouts[key]
+
+    def pose_history(self, x: Tensor, ok: Tensor) -> tuple[Tensor, Tensor]:
+        """One token per joint from the observed 3D pose x (B, A, Tpo, J, 3), ok (B, A, Tpo, J): features
+        [last observed position (3) | 0, 0 (the 2D-pose columns) | offsets from it at the history knots (3 N)]
+        (B, A, 1, J, 5 + 3 N), and whether the joint is seen at the last observed frame (B, A, 1, J). A frame where
+        the joint is missing counts as its last position (offset 0)."""
+        last = x[:, :, -1]  # (B, A, J, 3)
+        filled = torch.where(ok[..., None], x, last[:, :, None])
+        w = history_weights(x.shape[2], self.cfg.pose_history_knots).to(x)  # (N, Tpo)
+        off = torch.einsum("nt,batjc->bajnc", w, filled) - last[:, :, :, None]  # (B, A, J, N, 3)
+        gap = last.new_zeros(*last.shape[:-1], 2)
+        return torch.cat([last, gap, off.flatten(-2)], -1)[:, :, None], ok[:, :, -1:]
 
     # ---------------------------------------------------------------- 3. cross-modality transformer, per agent
     def cross_modality(self, tok: AgentTokens, rows: Tensor) -> SocialTokens:
@@ -340,7 +383,7 @@ class MultiTransmotion(nn.Module):
             n, Lg = grp.numel(), int(counts[grp].max())
             order = torch.argsort((~tok.ok[grp]).to(torch.int8), dim=1, stable=True)[:, :Lg]  # (n, Lg) layout pos
             key_ok = torch.arange(Lg, device=dev)[None, :] < counts[grp, None]  # (n, Lg)
-            f = torch.gather(tok.feat[grp], 1, order[..., None].expand(n, Lg, N_FEATURES))  # (n, Lg, 18)
+            f = torch.gather(tok.feat[grp], 1, order[..., None].expand(n, Lg, self.n_features))  # (n, Lg, f)
             h = self.tokenizer(f) + pos[order] + is_traj[order] * self.agent_emb(agent[grp])[:, None, :]  # (n, Lg, d)
             h = dropout_add(None, h, self.cfg.dropout, self.training)
             mask = key_mask(key_ok)

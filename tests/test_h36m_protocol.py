@@ -146,3 +146,41 @@ def test_pose_query_knots_anchor_at_the_last_observed_pose(pose_mode: str) -> No
     last = b.x["pose3d"][:, 0, -1]
     assert out["pose"].shape == (3, 8, 39, 3) and bool(out["pose_valid"].any())
     assert torch.allclose(out["pose"], last[:, None].expand_as(out["pose"]))  # zero offsets = zero velocity
+
+
+def test_pose_history_tokens_carry_the_long_observation() -> None:
+    """pose_history_knots: one 3D-pose token per joint, whose offsets are the joint's motion at quadratically spaced
+    times back (a joint moving at constant velocity gives offsets -v x time back), and whose output depends on frames
+    far before the last ones."""
+    import torch
+
+    from mtm.data import prepare
+    from mtm.model import POSE3D_OBS, MultiTransmotion, history_weights
+    from mtm.synthetic import FakeWindowSet
+
+    w = history_weights(11, 5)
+    assert torch.allclose(w.sum(1), torch.ones(5)) and w[-1, 0] == 1.0  # the last knot is the first frame
+    back = (w * torch.arange(10, -1, -1.0)).sum(1)  # frames back from the last, per knot
+    assert torch.allclose(back, 10 * (torch.arange(1, 6) / 5.0) ** 2)
+    assert torch.equal(history_weights(1, 3), torch.ones(3, 1))  # one observed frame: every knot is that frame
+
+    cfg = Config.from_dict({"model": {"d_model": 16, "n_heads": 2, "d_ff": 32, "cmt_layers": 1, "social_layers": 1,
+                                      "k_modes": 1, "modalities": ["traj", "pose3d"], "pose_query_knots": 4,
+                                      "pose_history_knots": 5, "pose_obs_seconds": 0.0, "pose_pred_seconds": 0.0},
+                            "train": {"neighbours": 0, "pose_mode": "root_relative"}})
+    b = prepare(FakeWindowSet(n=2, agents=1, obs=11, pred=8, fps=25.0, modalities=("traj", "pose3d")).batch([0, 1]),
+                cfg)
+    model = MultiTransmotion(cfg.model, cfg.mask).eval()
+    x, ok = b.x["pose3d"], b.valid["pose3d"]
+    v = torch.tensor([0.1, -0.2, 0.3])
+    moving = x[:, :, -1:] + v * (torch.arange(11.0) - 10)[None, None, :, None, None]  # constant velocity into the last
+    feat, seen = model.pose_history(moving, torch.ones_like(ok))
+    assert feat.shape == (2, 1, 1, 39, 5 + 15) and bool(seen.all())
+    assert torch.allclose(feat[..., :3], x[:, :, -1:])
+    assert torch.allclose(feat[..., 5:].unflatten(-1, (5, 3)), -back[:, None] * v, atol=1e-5)
+    tokens = model.agent_tokens(b, *model.token_validity(b), model.agent_rows(b))
+    assert int((tokens.typ == POSE3D_OBS).sum()) == 39  # one per joint, not one per (frame, joint)
+    with torch.no_grad():
+        before = model(b)["pose"]
+        b.x["pose3d"][:, :, 0] += 0.5  # the first observed frame only
+        assert not torch.allclose(model(b)["pose"], before)
