@@ -183,3 +183,19 @@ def test_cli_convert_hdf5_then_read(tmp_path: Path, cli) -> None:
     assert proc.returncode == 0, proc.stdout + proc.stderr
     tracks = unihumotion.open(tmp_path / "out").tracks("h36m")
     assert tracks.num_rows > 0 and all("/" in s for s in set(tracks.column("sequence").to_pylist()))
+
+
+def test_worker_transfer_leaves_null_modalities_behind_and_restores_them() -> None:
+    """What a worker sends back lacks the all-null modality columns (megabytes of null pose rows per trajectory
+    sequence); the main process puts back columns equal to the originals, so the shards stay byte-identical."""
+    from unihumotion.tables import repeated_string, with_null_lists, without_null_lists
+
+    table = _table(["a", "é/ü"])
+    lean, gone = without_null_lists(table)
+    assert "traj" in lean.column_names and "pose3d" not in lean.column_names and len(gone) >= 4
+    back = with_null_lists(lean, gone)
+    assert back.schema.equals(table.schema) and back.equals(table)
+    for value, n in (("trajnetpp", 4), ("", 3), ("é", 2), ("x", 0)):
+        built = repeated_string(value, n)
+        built.validate(full=True)
+        assert built.equals(pa.array([value] * n, pa.string()))

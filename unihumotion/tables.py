@@ -95,9 +95,19 @@ def _prefix(key: tuple, n: int, make: Callable[[int], pa.Array]) -> pa.Array:
     return column.slice(0, n)
 
 
+def repeated_string(value: str, n: int) -> pa.StringArray:
+    """A new string column holding ``value`` ``n`` times, built from its buffers (``pa.repeat`` copies the
+    string row by row, a tenth of a second per million rows)."""
+    data = value.encode()
+    offsets = np.arange(n + 1, dtype=np.int64) * len(data)
+    if offsets[-1] > np.iinfo(np.int32).max:
+        return pa.repeat(pa.scalar(value, pa.string()), n)
+    return pa.StringArray.from_buffers(n, pa.py_buffer(offsets.astype(np.int32)), pa.py_buffer(data * n))
+
+
 def constant_strings(value: str, n: int) -> pa.Array:
-    """A string column holding ``value`` ``n`` times."""
-    return _prefix(("str", value), n, lambda rows: pa.repeat(pa.scalar(value, pa.string()), rows))
+    """A string column holding ``value`` ``n`` times (a slice of one column shared by every table that holds it)."""
+    return _prefix(("str", value), n, lambda rows: repeated_string(value, rows))
 
 
 def constant_numbers(value: int | float, n: int) -> pa.Array:
@@ -110,6 +120,22 @@ def _null_list(n: int, size: int) -> pa.FixedSizeListArray:
     """``n`` null rows of a fixed_size_list<float32>[size], exactly as :func:`fixed_list` makes them."""
     return _prefix(("null", size), n, lambda rows: fixed_list(_zeros(rows, size), np.zeros(rows, dtype=bool),
                                                                copy=False))
+
+
+def without_null_lists(table: pa.Table) -> tuple[pa.Table, tuple[int, ...]]:
+    """``table`` without its all-null modality columns, and their positions: what a worker process sends back
+    (a sequence without pose carries megabytes of null pose rows that :func:`with_null_lists` makes again for free)."""
+    gone = tuple(i for i, col in enumerate(table.columns)
+                 if pa.types.is_fixed_size_list(col.type) and col.null_count == len(col) and len(col))
+    return table.drop_columns([table.column_names[i] for i in gone]), gone
+
+
+def with_null_lists(table: pa.Table, gone: tuple[int, ...]) -> pa.Table:
+    """Undo :func:`without_null_lists`: the track schema's columns at ``gone`` put back as all-null (shared) columns."""
+    schema = arrow_schema("track")
+    for i in gone:
+        table = table.add_column(i, schema.field(i), _null_list(table.num_rows, schema.field(i).type.list_size))
+    return table
 
 
 def _agent_types(runs: tuple[tuple[str, int], ...]) -> pa.Array:
@@ -147,7 +173,7 @@ def sequence_table(seq: Sequence, target_fps: Fraction, max_gap: int = 2) -> pa.
     arrays = [
         constant_strings(seq.dataset, n),
         constant_strings(seq.split, n),
-        pa.repeat(pa.scalar(seq.name, pa.string()), n),
+        repeated_string(seq.name, n),
         pa.array(np.repeat(np.array([t.agent for t, _, _, _ in resampled], dtype=np.int64), lengths)),
         _reused(("types", runs), n, lambda: _agent_types(runs)),
         pa.array(frame),

@@ -21,7 +21,7 @@ from .converters.base import Converter, SequenceRef
 from .converters.registry import get_converter
 from .errors import UnihumotionError
 from .schema import FrameSetting
-from .tables import sequence_table
+from .tables import sequence_table, with_null_lists, without_null_lists
 from .windows import WINDOW_INPUT, scene_table, window_table
 
 
@@ -69,7 +69,8 @@ def processed(conv: Converter, dataset: str, raw: Path, options: dict[str, Any],
         for result, error in pool.imap(_process_in_worker, refs, chunksize=1):
             if error is not None:
                 raise UnihumotionError(error)
-            yield result
+            table, gone = result.table
+            yield result._replace(table=with_null_lists(table, gone))
 
 
 _WORKER: dict[str, Any] = {}  # this worker process's converter and job
@@ -82,6 +83,7 @@ def _init_worker(dataset: str, raw: str, options: dict[str, Any], job: Job) -> N
 
 def _process_in_worker(ref: SequenceRef) -> tuple[Processed | None, str | None]:
     try:
-        return process(_WORKER["conv"], ref, _WORKER["job"]), None
+        result = process(_WORKER["conv"], ref, _WORKER["job"])
+        return result._replace(table=without_null_lists(result.table)), None  # null modality columns left behind
     except UnihumotionError as err:  # sent back as text: the main process raises it
         return None, str(err)
