@@ -23,6 +23,8 @@ from unihumotion.cliutil import (
 )
 from unihumotion.errors import UnihumotionError
 
+from .navigate.navigator import RobotParams
+
 BUG_LINE = "error: this is a bug in mtm; please report it with the command above and this traceback"
 
 
@@ -405,8 +407,12 @@ def navigate_simulate_cmd(episodes, out, seed, kind, humans, human_model) -> Non
 @click.option("--threads", default=1, show_default=True, type=click.IntRange(1, 256), help="torch threads (mtm)")
 @click.option("--modes", default=None, type=click.Choice(["best", "all"]),
               help="mtm: every mode weighted by its probability, or the best-scored one  [default: all]")
+@click.option("--pred-gain", default=RobotParams.pred_gain, show_default=True, type=click.FloatRange(min=0),
+              help="weight of the predicted positions together, relative to the current ones")
+@click.option("--pred-tau", default=RobotParams.pred_tau, show_default=True, type=click.FloatRange(min=0, min_open=True),
+              help="seconds: how fast the weight of a prediction falls with its time ahead")
 def navigate_run_cmd(predictor, checkpoint, episodes, seed, kind, humans, human_model, baseline, as_json, out, gif,
-                     gif_episode, threads, modes) -> None:
+                     gif_episode, threads, modes, pred_gain, pred_tau) -> None:
     """Run the social-force robot through paired episodes with a predictor; rates with 95 % intervals."""
     import torch
 
@@ -429,7 +435,9 @@ def navigate_run_cmd(predictor, checkpoint, episodes, seed, kind, humans, human_
     modes = modes or "all"
     pred = make_predictor(predictor, checkpoint, modes=modes)
     require_jupedsim()
-    summary, _ = run_benchmark(scenario, pred, episodes, seed, baseline=baseline)
+    params = RobotParams(pred_gain=pred_gain, pred_tau=pred_tau)
+    summary, _ = run_benchmark(scenario, pred, episodes, seed, params=params, baseline=baseline)
+    summary["robot"] = {"pred_gain": pred_gain, "pred_tau": pred_tau}
     if checkpoint:
         summary["checkpoint"] = str(checkpoint)
         summary["modes"] = modes
@@ -437,7 +445,7 @@ def navigate_run_cmd(predictor, checkpoint, episodes, seed, kind, humans, human_
         from .navigate.animate import write_gif
 
         ep = make_episode(seed, gif_episode, scenario, pred.horizon + 2 * scenario.dt)
-        write_gif(gif, ep, run_episode(ep, pred, keep=True), predictor)
+        write_gif(gif, ep, run_episode(ep, pred, params, keep=True), predictor)
     text = dumps(summary) + "\n"
     if out:
         write_text_atomic(out, text)

@@ -270,6 +270,13 @@ def test_ten_episode_smoke_run(predictor: str, tmp_path: Path) -> None:
         r0 = CliRunner().invoke(main, ["navigate", "run", "--episodes", "10", "--json"])
         none = json.loads(r0.output)
         assert s["vs_none"]["collision_rate_diff"] == pytest.approx(s["collision_rate"] - none["collision_rate"])
+        # with no weight on its predictions the robot drives as without a predictor, episode for episode
+        r4 = CliRunner().invoke(main, ["navigate", "run", "--predictor", "oracle", "--episodes", "10", "--json",
+                                       "--pred-gain", "0", "--no-baseline"])
+        blind = json.loads(r4.output)
+        assert blind["robot"] == {"pred_gain": 0.0, "pred_tau": 1.0} and s["robot"]["pred_gain"] == 1.0
+        same = ("outcome", "time", "min_gap")
+        assert [[e[k] for k in same] for e in blind["per_episode"]] == [[e[k] for k in same] for e in none["per_episode"]]
 
 
 @needs_jupedsim
