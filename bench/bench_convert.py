@@ -1,6 +1,7 @@
 """Conversion and loading benchmarks (results in docs/benchmarks.md). Not a test: run it by hand.
 
     python bench/bench_convert.py [--quick] [--repeats 3] [--only trajnetpp,jta,...] [--floors]
+                                  [--workers-only trajnetpp,jta]
 
 Every figure is a whole process (wall time, CPU time and peak RSS) measured in the same run as its baseline, runs
 alternating A B A B; ratios are taken pair by pair and their median reported, because these machines are noisy.
@@ -213,8 +214,14 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--only", default=",".join(CASES))
     ap.add_argument("--floors", action="store_true", help="only the floors of issue 12 (and NBA against its parse)")
+    ap.add_argument("--workers-only", default="", metavar="NAME,...", help="only --workers 2 against 1 on these")
     args = ap.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
+    if args.workers_only:
+        results = {"datasets": {}, "workers": bench_workers(args.workers_only.split(","), args.repeats)}
+        (WORK / "workers.json").write_text(json.dumps(results, indent=2))
+        print(report(results))
+        return
     if args.floors:
         results = {"floors": bench_floors(args.repeats), "datasets": {"nba": bench_dataset("nba", args.repeats, False)}}
         (WORK / "floors.json").write_text(json.dumps(results, indent=2))

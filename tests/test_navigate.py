@@ -274,7 +274,7 @@ def test_ten_episode_smoke_run(predictor: str, tmp_path: Path) -> None:
         r4 = CliRunner().invoke(main, ["navigate", "run", "--predictor", "oracle", "--episodes", "10", "--json",
                                        "--pred-gain", "0", "--no-baseline"])
         blind = json.loads(r4.output)
-        assert blind["robot"] == {"pred_gain": 0.0, "pred_tau": 1.0} and s["robot"]["pred_gain"] == 1.0
+        assert blind["robot"] == {"pred_gain": 0.0, "pred_tau": 1.0} and s["robot"]["pred_gain"] == 4.0
         same = ("outcome", "time", "min_gap")
         assert [[e[k] for k in same] for e in blind["per_episode"]] == [[e[k] for k in same] for e in none["per_episode"]]
 

@@ -39,7 +39,9 @@ class RobotParams:
     relax: float = 2.0  # k, 1/s: reaches the desired velocity in about 0.5 s (Helbing's tau)
     strength: float = 10.0  # A, m/s^2
     range: float = 0.3  # B, m
-    pred_gain: float = 1.0  # g: weight of the predicted positions together, relative to the current one
+    # g: weight of the predicted positions together, relative to the current one (1 : g); 4 was chosen on seed 0
+    # among 1, 2 and 4 with the mtm predictor, then held out on seeds 2 and 3 (docs/navigation.md)
+    pred_gain: float = 4.0
     pred_tau: float = 1.0  # T, s: how fast the weight of a prediction falls with its time ahead
 
 
