@@ -185,16 +185,25 @@ def test_cli_convert_hdf5_then_read(tmp_path: Path, cli) -> None:
     assert tracks.num_rows > 0 and all("/" in s for s in set(tracks.column("sequence").to_pylist()))
 
 
-def test_worker_transfer_leaves_null_modalities_behind_and_restores_them() -> None:
-    """What a worker sends back lacks the all-null modality columns (megabytes of null pose rows per trajectory
-    sequence); the main process puts back columns equal to the originals, so the shards stay byte-identical."""
-    from unihumotion.tables import repeated_string, with_null_lists, without_null_lists
+def test_worker_transfer_leaves_constant_columns_behind_and_restores_them() -> None:
+    """What a worker sends back lacks the columns that hold one value on every row (megabytes of null pose rows
+    per trajectory sequence, the dataset, split and sequence of every row and window); the main process puts back
+    columns equal to the originals, bit for bit, so the shards stay byte-identical."""
+    from unihumotion.tables import compact, expand, repeated_string
 
-    table = _table(["a", "é/ü"])
-    lean, gone = without_null_lists(table)
-    assert "traj" in lean.column_names and "pose3d" not in lean.column_names and len(gone) >= 4
-    back = with_null_lists(lean, gone)
-    assert back.schema.equals(table.schema) and back.equals(table)
+    table = _table(["a"])
+    packed = compact(table)
+    assert {"dataset", "split", "sequence", "pose3d"} <= {f.name for _, f, _ in packed.removed}
+    assert {"traj", "agent", "frame"} <= set(packed.table.column_names)
+    back = expand(packed)
+    assert back.schema.equals(table.schema, check_metadata=True) and back.equals(table)
+    odd = pa.table({"zero": [-0.0, -0.0], "mixed": [0.0, -0.0], "nan": [float("nan")] * 2, "n": pa.array([7, 7])})
+    packed = compact(odd)
+    assert [f.name for _, f, _ in packed.removed] == ["zero", "nan", "n"] and packed.table.column_names == ["mixed"]
+    back = expand(packed)
+    for name in odd.column_names:
+        assert back.column(name).to_numpy().tobytes() == odd.column(name).to_numpy().tobytes(), name
+    assert expand(compact(pa.table({"s": ["x", "x"]}))).equals(pa.table({"s": ["x", "x"]}))  # every column constant
     for value, n in (("trajnetpp", 4), ("", 3), ("é", 2), ("x", 0)):
         built = repeated_string(value, n)
         built.validate(full=True)

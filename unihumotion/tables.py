@@ -9,9 +9,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import Any, NamedTuple
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from .errors import FormatError
 from .resample import resample_agent
@@ -113,7 +115,8 @@ def constant_strings(value: str, n: int) -> pa.Array:
 def constant_numbers(value: int | float, n: int) -> pa.Array:
     """An int64 (int ``value``) or float64 column holding ``value`` ``n`` times."""
     dtype = np.int64 if isinstance(value, int) else np.float64
-    return _prefix(("num", dtype, value), n, lambda rows: pa.array(np.full(rows, value, dtype=dtype)))
+    key = ("num", dtype, np.array(value, dtype).tobytes())  # bit for bit: 0.0 and -0.0 are two columns
+    return _prefix(key, n, lambda rows: pa.array(np.full(rows, value, dtype=dtype)))
 
 
 def _null_list(n: int, size: int) -> pa.FixedSizeListArray:
@@ -122,19 +125,47 @@ def _null_list(n: int, size: int) -> pa.FixedSizeListArray:
                                                                copy=False))
 
 
-def without_null_lists(table: pa.Table) -> tuple[pa.Table, tuple[int, ...]]:
-    """``table`` without its all-null modality columns, and their positions: what a worker process sends back
-    (a sequence without pose carries megabytes of null pose rows that :func:`with_null_lists` makes again for free)."""
-    gone = tuple(i for i, col in enumerate(table.columns)
-                 if pa.types.is_fixed_size_list(col.type) and col.null_count == len(col) and len(col))
-    return table.drop_columns([table.column_names[i] for i in gone]), gone
+class CompactTable(NamedTuple):
+    """A table without its columns that hold one value on every row: what a worker process sends back (a
+    trajectory sequence carries megabytes of null pose rows, and every window the same dataset, split, sequence
+    and frame setting), made whole again by :func:`expand`."""
+
+    table: pa.Table
+    rows: int
+    removed: tuple[tuple[int, pa.Field, Any], ...]  # (position, field, the value; None: an all-null list column)
 
 
-def with_null_lists(table: pa.Table, gone: tuple[int, ...]) -> pa.Table:
-    """Undo :func:`without_null_lists`: the track schema's columns at ``gone`` put back as all-null (shared) columns."""
-    schema = arrow_schema("track")
-    for i in gone:
-        table = table.add_column(i, schema.field(i), _null_list(table.num_rows, schema.field(i).type.list_size))
+def compact(table: pa.Table) -> CompactTable:
+    """``table`` without its all-null fixed-size-list columns and its string, int64 and float64 columns that hold
+    one value on every row (compared bit for bit, so NaN and -0.0 stay), and what :func:`expand` needs."""
+    n, removed = table.num_rows, []
+    for i, (field, col) in enumerate(zip(table.schema, table.columns)):
+        if n == 0 or col.null_count:
+            if n and pa.types.is_fixed_size_list(field.type) and col.null_count == n:
+                removed.append((i, field, None))
+            continue
+        if pa.types.is_string(field.type):
+            lo, hi = (x.as_py() for x in pc.min_max(col).values())
+            if lo == hi:
+                removed.append((i, field, lo))
+        elif field.type in (pa.int64(), pa.float64()):
+            bits = col.to_numpy().view(np.int64)
+            if (bits == bits[0]).all():
+                removed.append((i, field, col[0].as_py()))
+    return CompactTable(table.drop_columns([f.name for _, f, _ in removed]), n, tuple(removed))
+
+
+def expand(packed: CompactTable) -> pa.Table:
+    """Undo :func:`compact`: the removed columns put back (as columns shared with every table of the same value)."""
+    table, n = packed.table, packed.rows
+    for i, field, value in packed.removed:
+        if value is None:
+            col = _null_list(n, field.type.list_size)
+        elif pa.types.is_string(field.type):
+            col = constant_strings(value, n)
+        else:
+            col = constant_numbers(int(value) if pa.types.is_int64(field.type) else float(value), n)
+        table = table.add_column(i, field, col) if table.num_columns else pa.table([col], schema=pa.schema([field]))
     return table
 
 

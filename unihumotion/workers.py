@@ -21,7 +21,7 @@ from .converters.base import Converter, SequenceRef
 from .converters.registry import get_converter
 from .errors import UnihumotionError
 from .schema import FrameSetting
-from .tables import sequence_table, with_null_lists, without_null_lists
+from .tables import compact, expand, sequence_table
 from .windows import WINDOW_INPUT, scene_table, window_table
 
 
@@ -69,8 +69,7 @@ def processed(conv: Converter, dataset: str, raw: Path, options: dict[str, Any],
         for result, error in pool.imap(_process_in_worker, refs, chunksize=1):
             if error is not None:
                 raise UnihumotionError(error)
-            table, gone = result.table
-            yield result._replace(table=with_null_lists(table, gone))
+            yield _expanded(result)
 
 
 _WORKER: dict[str, Any] = {}  # this worker process's converter and job
@@ -83,7 +82,18 @@ def _init_worker(dataset: str, raw: str, options: dict[str, Any], job: Job) -> N
 
 def _process_in_worker(ref: SequenceRef) -> tuple[Processed | None, str | None]:
     try:
-        result = process(_WORKER["conv"], ref, _WORKER["job"])
-        return result._replace(table=without_null_lists(result.table)), None  # null modality columns left behind
+        return _compacted(process(_WORKER["conv"], ref, _WORKER["job"])), None
     except UnihumotionError as err:  # sent back as text: the main process raises it
         return None, str(err)
+
+
+def _compacted(p: Processed) -> Processed:
+    """What a worker sends back: every table without its constant columns (see :func:`unihumotion.tables.compact`)."""
+    return p._replace(table=compact(p.table), windows=[compact(w) for w in p.windows],
+                      scenes=[(compact(t), left_out) for t, left_out in p.scenes])
+
+
+def _expanded(p: Processed) -> Processed:
+    """Undo :func:`_compacted` in the main process."""
+    return p._replace(table=expand(p.table), windows=[expand(w) for w in p.windows],
+                      scenes=[(expand(t), left_out) for t, left_out in p.scenes])
