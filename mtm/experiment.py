@@ -316,8 +316,22 @@ def shipped_recipes() -> list[str]:
 
 
 # ------------------------------------------------------------------------------------------------ the plan
+# config fields added after results were recorded: left out of the keys while at their default, so a new option
+# does not orphan the results made without it
+LATER_FIELDS = {("model", "pose_history_knots"): 0}
+
+
 def _key(spec: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def _keyed(cfg: Config) -> dict[str, Any]:
+    """The config as the keys see it: :data:`LATER_FIELDS` at their default left out."""
+    d = cfg.to_dict()
+    for (table, name), default in LATER_FIELDS.items():
+        if d[table].get(name) == default:
+            del d[table][name]
+    return d
 
 
 @dataclass
@@ -436,7 +450,7 @@ def _build(r: Recipe, seeds: int | None, test_split: str, fp: Callable[[Sequence
         cfg.validate(f"{where}: {label}")
         if quick:
             mins, steps = 0.0, QUICK_STEPS
-        spec = {"model": model, "config": cfg.to_dict(), "datasets": list(datasets), "setting": setting,
+        spec = {"model": model, "config": _keyed(cfg), "datasets": list(datasets), "setting": setting,
                 "init": init.key if init else None, "minutes": round(mins, 4), "max_steps": steps,
                 "data": fp(datasets)}
         u = Unit(label, model, cfg, list(datasets), setting, init, mins, steps, spec, _key(spec),
@@ -496,7 +510,7 @@ def _build(r: Recipe, seeds: int | None, test_split: str, fp: Callable[[Sequence
                 check_name(name, "run name", where)
                 spec = {"experiment": r.name, "task": tn, "variant": v.name, "model": v.model, "n": n, "seed": s,
                         "train": u.key if u else None, "eval": ev, "quick": quick, "data": fp([t.dataset]),
-                        "config": cfg.to_dict() if u is None else None}
+                        "config": _keyed(cfg) if u is None else None}
                 run = Run(name, tn, v, n, s, u, cfg, ev, spec, _key(spec))
                 runs.append(run)
                 by_variant.setdefault((tn, v.name), []).append(run)

@@ -295,3 +295,19 @@ def test_report_tables_spread_floor_references_and_claims(tmp_path: Path) -> Non
     (runs / "e.t.a.n10.s0" / "result.json").write_text("{not json")
     line = _one_line_error(_invoke("report", runs, "--out", tmp_path / "rep2"))
     assert "e.t.a.n10.s0/result.json: cannot read a run result" in line
+
+
+def test_a_config_field_added_later_keeps_the_keys_of_earlier_results() -> None:
+    """Fields in LATER_FIELDS are keyed only when set, so adding an option does not orphan recorded results."""
+    from mtm.config import Config
+    from mtm.experiment import LATER_FIELDS, _key, _keyed
+
+    cfg = Config()
+    for (table, name), default in LATER_FIELDS.items():
+        assert getattr(getattr(cfg, table), name) == default and name not in _keyed(cfg)[table]
+    old = cfg.to_dict()
+    for table, name in LATER_FIELDS:
+        del old[table][name]
+    assert _key({"config": _keyed(cfg)}) == _key({"config": old})  # the key a result had before the field existed
+    cfg.model.pose_history_knots = 10
+    assert _keyed(cfg)["model"]["pose_history_knots"] == 10 and _key({"config": _keyed(cfg)}) != _key({"config": old})
