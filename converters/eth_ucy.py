@@ -28,6 +28,7 @@ import numpy as np
 from unihumotion.errors import FormatError
 from unihumotion.rawio import (
     beyond,
+    bulk_text,
     line_chunks,
     number_tokens,
     numbered_lines,
@@ -188,11 +189,8 @@ def _read_numeric_bulk(data: bytes, columns: int) -> tuple[np.ndarray, np.ndarra
     """What :func:`_read_numeric` returns, parsed with numpy piece by piece; None (read it line by line) unless
     the text holds only numbers, spaces, tabs and newlines, every number converts exactly in bulk
     (:func:`unihumotion.rawio.number_tokens`), and every non-blank line holds ``columns`` of them."""
-    if b"\r" in data:  # universal newlines: CRLF is one line break, a lone CR is left to the exact reader
-        if data.count(b"\r") != data.count(b"\r\n"):
-            return None
-        data = data.replace(b"\r\n", b"\n")
-    if data.translate(None, _NUMERIC_ALPHABET):
+    data = bulk_text(data, _NUMERIC_ALPHABET)
+    if data is None:
         return None
     rows, lines = [], []
     for before, piece in line_chunks(data):

@@ -26,6 +26,7 @@ import numpy as np
 
 from unihumotion.errors import FormatError, UnihumotionError
 from unihumotion.rawio import (
+    bulk_text,
     check_int,
     check_unique,
     line_chunks,
@@ -198,11 +199,8 @@ def _skeleton_kind(skeleton: bytes) -> tuple[int, int, int] | None:
 def _parse_bulk(data: bytes) -> _Records | None:
     """The records of a whole file parsed with numpy, piece by piece; None unless every line is in the official
     layout and every value passes the checks of :func:`_parse_lines` (which then gives the exact error)."""
-    if b"\r" in data:  # universal newlines: CRLF is one line break, a lone CR is left to the exact reader
-        if data.count(b"\r") != data.count(b"\r\n"):
-            return None
-        data = data.replace(b"\r\n", b"\n")
-    if data.translate(None, _ALPHABET):
+    data = bulk_text(data, _ALPHABET)
+    if data is None:
         return None
     parts = []
     for before, piece in line_chunks(data):

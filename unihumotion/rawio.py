@@ -310,6 +310,16 @@ def number_tokens(text: bytes, json_numbers: bool = False) -> NumberTokens | Non
     return NumberTokens(start - 1, end - 1, integer, int_value, value)
 
 
+def bulk_text(data: bytes, alphabet: bytes) -> bytes | None:
+    """``data`` with CRLF line breaks made LF, or None (read it line by line) when it holds a lone CR (universal
+    newlines make that a line break the bulk parsers do not know) or any byte outside ``alphabet``."""
+    if b"\r" in data:
+        if data.count(b"\r") != data.count(b"\r\n"):
+            return None
+        data = data.replace(b"\r\n", b"\n")
+    return None if data.translate(None, alphabet) else data
+
+
 def line_chunks(data: bytes, size: int = 1 << 18) -> Iterator[tuple[int, bytes]]:
     """``data`` in pieces of about ``size`` bytes that end after a newline (or at the end), each with the number
     of lines before it: bulk parsers work piece by piece, so their memory stays bounded."""

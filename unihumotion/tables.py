@@ -349,14 +349,22 @@ class RowLookup:
         self._span = int(frame.max()) + 1 if len(frame) else 1
         self._keys = np.sort(codes.astype(np.int64) * self._span + frame)
 
-    def contains(self, sequence: np.ndarray, agent: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    def pairs(self, sequence: np.ndarray, agent: np.ndarray) -> np.ndarray:
+        """The code of each (sequence, agent) pair, -1 where it has no row: what :meth:`contains` takes instead of
+        the pairs, when the same pairs are asked about on many frames."""
         import pandas as pd
 
-        codes = self._pairs.get_indexer(pd.MultiIndex.from_arrays([sequence, agent]))
+        return self._pairs.get_indexer(pd.MultiIndex.from_arrays([sequence, agent]))
+
+    def contains(self, sequence: np.ndarray, agent: np.ndarray, frame: np.ndarray,
+                 codes: np.ndarray | None = None) -> np.ndarray:
+        """Whether each (sequence, agent, frame) has a row; ``codes`` (from :meth:`pairs`, broadcast against
+        ``frame``) stands for the pairs."""
+        codes = self.pairs(sequence, agent) if codes is None else codes
         frame = np.asarray(frame, dtype=np.int64)
         ok = (codes >= 0) & (frame >= 0) & (frame < self._span)
         q = codes.astype(np.int64) * self._span + frame
         if len(self._keys) == 0:
-            return np.zeros(len(q), dtype=bool)
+            return np.zeros(q.shape, dtype=bool)
         pos = np.clip(np.searchsorted(self._keys, q), 0, len(self._keys) - 1)
         return ok & (self._keys[pos] == q)

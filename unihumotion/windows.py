@@ -131,27 +131,9 @@ def _window_columns(dataset: str, split: str, sequences: list[str] | pa.Array, e
 def ego_on_every_frame(lookup: RowLookup, sequence: np.ndarray, ego: np.ndarray, start: np.ndarray, length: int,
                        step: int) -> np.ndarray:
     """Whether each window's ego has a trajectory row (in ``lookup``) on all ``length`` frames ``start + i * step``."""
-    ok = np.ones(len(ego), dtype=bool)
-    for i in range(length):
-        ok &= lookup.contains(sequence, ego, start + i * step)
-    return ok
-
-
-def _on_every_frame(agent: np.ndarray, frame: np.ndarray, ego: np.ndarray, start: np.ndarray, length: int,
-                    step: int) -> np.ndarray:
-    """Whether each ego has a row among (``agent``, ``frame``) on all ``length`` frames ``start + i * step``
-    (one sequence: :func:`ego_on_every_frame` without a lookup over several sequences)."""
-    if len(agent) == 0:
-        return np.zeros(len(ego), dtype=bool)
-    ids, code = np.unique(agent, return_inverse=True)
-    span = int(frame.max()) + 1
-    keys = np.sort(code.astype(np.int64) * span + frame)
-    ego_code = np.clip(np.searchsorted(ids, ego), 0, len(ids) - 1)
-    frames = start[:, None] + np.arange(length, dtype=np.int64) * step
-    q = ego_code[:, None] * span + frames
-    pos = np.clip(np.searchsorted(keys, q), 0, len(keys) - 1)
-    found = (keys[pos] == q) & (frames >= 0) & (frames < span)
-    return (ids[ego_code] == ego) & found.all(axis=1)
+    frames = np.asarray(start, dtype=np.int64)[:, None] + np.arange(length, dtype=np.int64) * step  # (W, length)
+    codes = lookup.pairs(sequence, ego)[:, None]
+    return lookup.contains(sequence, ego, frames, codes=codes).all(axis=1)
 
 
 def scene_table(scenes: list[SourceScene] | SourceScenes, sequence: str, tracks: pa.Table, setting: FrameSetting,
@@ -173,8 +155,9 @@ def scene_table(scenes: list[SourceScene] | SourceScenes, sequence: str, tracks:
     start = cols.start[fit] * step
     keep = np.asarray(tracks.column("traj").is_valid().to_numpy(zero_copy_only=False), dtype=bool)
     keep &= np.asarray(pc.equal(tracks.column("sequence"), sequence).to_numpy(zero_copy_only=False), dtype=bool)
-    ok = _on_every_frame(tracks.column("agent").to_numpy()[keep], tracks.column("frame").to_numpy()[keep],
-                         ego, start, length, step)
+    agent, frame = tracks.column("agent").to_numpy()[keep], tracks.column("frame").to_numpy()[keep]
+    lookup = RowLookup(np.zeros(len(agent), dtype=np.int64), agent, frame)  # one sequence: code 0
+    ok = ego_on_every_frame(lookup, np.zeros(len(ego), dtype=np.int64), ego, start, length, step)
     kept = fit[ok]
     sub_tags = pa.ListArray.from_arrays(pa.array(cols.sub_tag_offsets, pa.int32()), pa.array(cols.sub_tag_values),
                                         type=out_schema.field("sub_tags").type)
