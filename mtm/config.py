@@ -163,9 +163,11 @@ class TrainConfig:
     neighbours: int = 8
     pose_mode: str = "displacement"  # "displacement" (per-joint since last obs, as the reference) or "root_relative"
     rotate: bool = False  # random rotation about z in training
+    mirror: bool = False  # in training, half the windows mirrored (x negated, left and right joints swapped)
     w_traj: float = 1.0
     w_score: float = 1.0  # paper: 0.1
     w_pose: float = 1.0
+    w_pose_velocity: float = 0.0  # error of the predicted pose's frame-to-frame motion (siMLPe's velocity term)
     val_every: int = 1  # epochs
     val_batches: int = 0  # 0 = the whole val split
     save_every: int = 200  # steps between last.pt writes
@@ -246,8 +248,11 @@ class Config:
             (0.0 <= t.lr_drop_fraction <= 1.0, "train.lr_drop_fraction must be in [0, 1]"),
             (t.lr_drop_factor > 0, "train.lr_drop_factor must be > 0"),
             (t.grad_clip > 0, "train.grad_clip must be > 0"),
+            (not t.mirror or not {"bbox2d", "bbox3d"} & set(m.modalities),
+             "train.mirror handles traj, pose3d and pose2d only: drop the bbox modalities or the mirror"),
             (t.seed >= 0, "train.seed must be >= 0"),
-            (min(t.w_traj, t.w_score, t.w_pose) >= 0, "train.w_traj, w_score and w_pose must be >= 0"),
+            (min(t.w_traj, t.w_score, t.w_pose, t.w_pose_velocity) >= 0,
+             "train.w_traj, w_score, w_pose and w_pose_velocity must be >= 0"),
             (t.val_every >= 1 and t.log_every >= 1, "train.val_every and train.log_every must be >= 1"),
             (min(t.val_batches, t.save_every, t.max_steps) >= 0, "train.val_batches, save_every and max_steps "
              "must be >= 0"),

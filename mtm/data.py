@@ -22,7 +22,7 @@ from torch import Tensor
 
 from unihumotion.reader import ego_transform, heading_angle, nearest_neighbours, rotate_xy, to_frame
 from unihumotion.reader import last_valid as _last_valid
-from unihumotion.schema import model_modalities
+from unihumotion.schema import get_schema, model_modalities
 
 from .config import Config, ConfigError
 
@@ -74,6 +74,23 @@ def _take(a: np.ndarray, sel: np.ndarray) -> np.ndarray:
 # ego_transform, to_frame and rotate_xy in unihumotion.reader (heading_angle stays importable from here)
 
 
+def mirror_windows(raw: dict[str, np.ndarray], flip: np.ndarray) -> None:
+    """Mirror the windows where ``flip`` (W,) is set: x negated on every agent's traj and pose, and each
+    left joint swapped with its right twin (the schema's ``left_``/``right_`` names). A mirrored person is as
+    plausible as the original, so this doubles the motions seen in training."""
+    if not flip.any():
+        return
+    swap = list(get_schema().mirrored_joints())
+    for m in ("traj", "pose3d", "pose2d"):
+        if m in raw:
+            v = raw[m][flip]
+            if m != "traj":
+                v = v[..., swap, :]
+            v[..., 0] *= -1
+            raw[m] = raw[m].copy()  # the reader's arrays stay untouched
+            raw[m][flip] = v
+
+
 def pose_frames(cfg: Config, fps: float, obs: int, pred: int) -> tuple[int, int]:
     m = cfg.model
     tpo = obs if m.pose_obs_seconds <= 0 else min(obs, max(1, round(m.pose_obs_seconds * fps)))
@@ -89,6 +106,8 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
     wanted = list(modalities or cfg.model.modalities)
     mods = [m for m in wanted if m in wb.data]
     raw = {m: np.asarray(wb.data[m], dtype=np.float32) for m in mods}
+    if train and t.mirror and rng is not None:
+        mirror_windows(raw, rng.random(len(wb.agent_mask)) < 0.5)
     ok = {}
     for m in mods:
         finite = np.isfinite(raw[m])

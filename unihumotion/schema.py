@@ -246,6 +246,16 @@ class Schema:
     def joint_index(self, name: str) -> int:
         return self.joints.index(name)
 
+    def mirrored_joints(self) -> tuple[int, ...]:
+        """For each joint, the index of its left-right twin (``left_x`` <-> ``right_x``; itself when it has none):
+        the order that turns a pose into its mirror image once one horizontal axis is negated."""
+        def twin(name: str) -> str:
+            for a, b in (("left_", "right_"), ("right_", "left_")):
+                if name.startswith(a) and b + name[len(a):] in self.joints:
+                    return b + name[len(a):]
+            return name
+        return tuple(self.joints.index(twin(n)) for n in self.joints)
+
     def modality(self, name: str) -> Modality:
         try:
             return self.modalities[name]
