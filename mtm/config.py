@@ -114,6 +114,7 @@ class ModelConfig:
     pose_pred_seconds: float = 1.0  # pose predicted over the first N s of the future, 0 = whole horizon
     pixel_scale: float = 0.01  # 2D boxes and 2D pose (pixels) are multiplied by this
     cv_anchor: bool = True  # trajectory modes are offsets from the ego's constant-velocity extrapolation
+    anchor_zero_init: bool = False  # with cv_anchor: the trajectory head starts near 0 (an untrained model ~ cv)
     anchor_time_scale: bool = False  # with cv_anchor: offsets = head output x seconds ahead (a mean-velocity correction)
     heading_frame: bool = True  # rotate each scene so the ego's last observed step points along +x (train and eval)
     # 0: one pose query per (future frame, joint), as the paper. N > 0: one query per joint, whose head gives that
@@ -124,6 +125,7 @@ class ModelConfig:
     # position and its offsets from it at N times back over the pose observation (pose_obs_seconds), spaced
     # quadratically (denser near the present): a long history for the price of one token per joint
     pose_history_knots: int = 0
+    pose_history_rates: bool = False  # history offsets divided by their time back (mean velocities, m/s)
 
     def resolved(self) -> ModelConfig:
         """Copy with schema-dependent zeros filled in."""

@@ -67,11 +67,16 @@ def knot_weights(n_frames: int, knots: int) -> Tensor:
 
 
 @functools.lru_cache(maxsize=32)
+def history_frames_back(n_frames: int, knots: int) -> Tensor:
+    """(knots,) float64: how many frames before the last observed one each history knot lies."""
+    return (n_frames - 1) * (torch.arange(1, knots + 1, dtype=torch.float64) / knots) ** 2
+
+
 def history_weights(n_frames: int, knots: int) -> Tensor:
     """(knots, n_frames) linear-interpolation weights of the observed frames at ``knots`` times back from the last
     one: knot k (1-based) lies (k / knots)**2 of the observation's span back, so the knots are densest near the
     present and the last one is the first observed frame."""
-    back = (n_frames - 1) * (torch.arange(1, knots + 1, dtype=torch.float64) / knots) ** 2  # frames back
+    back = history_frames_back(n_frames, knots)
     u = (n_frames - 1) - back  # position among the frames, [0, n_frames - 1]
     lo = torch.floor(u).long().clamp(0, max(n_frames - 2, 0))
     f = u - lo
@@ -206,6 +211,8 @@ class MultiTransmotion(nn.Module):
         self.pose_head = nn.Linear(d, 3 * max(cfg.pose_query_knots, 1))
         self._layouts: dict[tuple, tuple[Tensor, Tensor, Tensor]] = {}  # (type, time, joint) per frame setting
         self.apply(self._init)
+        if cfg.cv_anchor and cfg.anchor_zero_init:  # offsets from constant velocity start at millimetres (not 0:
+            nn.init.normal_(self.traj_head.weight, std=1e-3)  # K identical modes would stay identical)
 
     @staticmethod
     def _init(m: nn.Module) -> None:
@@ -289,7 +296,7 @@ class MultiTransmotion(nn.Module):
         q_feat = b.x["pose3d"][:, :, -1:] if knots and "pose3d" in b.x else None
         pose_x, pose_ok, n_po = b.x.get("pose3d"), valid.get("pose3d"), b.pose_obs_frames
         if cfg.pose_history_knots and pose_x is not None and pose_ok is not None:
-            pose_x, pose_ok = self.pose_history(pose_x, pose_ok)  # one token per joint: (B, A, 1, J, f), (B, A, 1, J)
+            pose_x, pose_ok = self.pose_history(pose_x, pose_ok, b.fps)  # one token per joint: (B, A, 1, J, f), (B, A, 1, J)
             n_po = 1
         segments = [  # (type, number of frames, features (B, A, frames[, J], f) or None, valid (R, n) or None)
             (TRAJ_OBS, b.obs_frames, b.x["traj"], valid["traj"]),
@@ -357,15 +364,21 @@ class MultiTransmotion(nn.Module):
             self._layouts[key] = (typ.to(dev), time.to(dev), joint.to(dev))
         return self._layouts[key]
 
-    def pose_history(self, x: Tensor, ok: Tensor) -> tuple[Tensor, Tensor]:
+    def pose_history(self, x: Tensor, ok: Tensor, fps: float) -> tuple[Tensor, Tensor]:
         """One token per joint from the observed 3D pose x (B, A, Tpo, J, 3), ok (B, A, Tpo, J): features
         [last observed position (3) | 0, 0 (the 2D-pose columns) | offsets from it at the history knots (3 N)]
         (B, A, 1, J, 5 + 3 N), and whether the joint is seen at the last observed frame (B, A, 1, J). A frame where
-        the joint is missing counts as its last position (offset 0)."""
+        the joint is missing counts as its last position (offset 0). With ``pose_history_rates`` each offset is
+        divided by its time back (the joint's mean velocity since then, m/s): the knots near the present, whose
+        offsets are millimetres, then reach the tokenizer at the scale of the positions."""
         last = x[:, :, -1]  # (B, A, J, 3)
         filled = torch.where(ok[..., None], x, last[:, :, None])
-        w = history_weights(x.shape[2], self.cfg.pose_history_knots).to(x)  # (N, Tpo)
+        knots = self.cfg.pose_history_knots
+        w = history_weights(x.shape[2], knots).to(x)  # (N, Tpo)
         off = torch.einsum("nt,batjc->bajnc", w, filled) - last[:, :, :, None]  # (B, A, J, N, 3)
+        if self.cfg.pose_history_rates:
+            seconds = history_frames_back(x.shape[2], knots).clamp(min=1e-6).to(x) / fps  # (N,)
+            off = off / seconds[:, None]
         gap = last.new_zeros(*last.shape[:-1], 2)
         return torch.cat([last, gap, off.flatten(-2)], -1)[:, :, None], ok[:, :, -1:]
 

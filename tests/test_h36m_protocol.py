@@ -174,10 +174,14 @@ def test_pose_history_tokens_carry_the_long_observation() -> None:
     x, ok = b.x["pose3d"], b.valid["pose3d"]
     v = torch.tensor([0.1, -0.2, 0.3])
     moving = x[:, :, -1:] + v * (torch.arange(11.0) - 10)[None, None, :, None, None]  # constant velocity into the last
-    feat, seen = model.pose_history(moving, torch.ones_like(ok))
+    feat, seen = model.pose_history(moving, torch.ones_like(ok), 25.0)
     assert feat.shape == (2, 1, 1, 39, 5 + 15) and bool(seen.all())
     assert torch.allclose(feat[..., :3], x[:, :, -1:])
     assert torch.allclose(feat[..., 5:].unflatten(-1, (5, 3)), -back[:, None] * v, atol=1e-5)
+    model.cfg.pose_history_rates = True  # as mean velocities: v per frame is 25 v per second, at every knot
+    rates = model.pose_history(moving, torch.ones_like(ok), 25.0)[0]
+    assert torch.allclose(rates[..., 5:].unflatten(-1, (5, 3)), -25.0 * v.expand(5, 3), atol=1e-4)
+    model.cfg.pose_history_rates = False
     tokens = model.agent_tokens(b, *model.token_validity(b), model.agent_rows(b))
     assert int((tokens.typ == POSE3D_OBS).sum()) == 39  # one per joint, not one per (frame, joint)
     with torch.no_grad():

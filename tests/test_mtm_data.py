@@ -107,3 +107,30 @@ def test_heading_frame_turns_the_last_step_to_x_and_ignores_world_rotation() -> 
     assert np.allclose(a.x["traj"].numpy(), b.x["traj"].numpy(), atol=1e-4)
     assert np.allclose(a.y_traj.numpy(), b.y_traj.numpy(), atol=1e-4)
     assert not np.allclose(a.angle.numpy(), b.angle.numpy())
+
+
+def test_mirror_negates_x_swaps_joint_twins_and_leaves_the_reader_arrays() -> None:
+    from unihumotion.schema import get_schema
+
+    swap = get_schema().mirrored_joints()
+    names = get_schema().joints
+    assert names[swap[names.index("left_wrist")]] == "right_wrist" and swap[names.index("pelvis")] == 0
+    assert [swap[i] for i in swap] == list(range(len(names)))  # an involution
+    cfg = Config()
+    cfg.model.modalities = ["traj", "pose3d"]
+    cfg.model.heading_frame = False  # (in the heading frame the mirror shows as y negated instead)
+    cfg.train.mirror = True
+    wb = FakeWindowSet(n=8, agents=2).batch(range(8))
+    before = {m: np.array(v) for m, v in wb.data.items()}
+    plain = prepare(wb, cfg)
+    mirrored = prepare(wb, cfg, train=True, rng=np.random.default_rng(0))
+    assert all(np.array_equal(before[m], np.asarray(v), equal_nan=True) for m, v in wb.data.items())
+    px, mx = plain.x["pose3d"].numpy(), mirrored.x["pose3d"].numpy()  # (W, A, T, J, 3)
+    flipped = ~np.isclose(px, mx).all(axis=(1, 2, 3, 4))
+    assert 0 < flipped.sum() < 8  # about half the windows
+    want = px[flipped][..., list(swap), :] * np.array([-1.0, 1.0, 1.0], np.float32)
+    assert np.allclose(mx[flipped], want, atol=1e-5)
+    assert np.allclose(mirrored.y_traj.numpy()[flipped], plain.y_traj.numpy()[flipped] * [-1.0, 1.0], atol=1e-5)
+    cfg.model.modalities = ["traj", "bbox3d"]
+    with pytest.raises(Exception, match="mirror"):
+        cfg.validate()

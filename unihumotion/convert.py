@@ -20,8 +20,8 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from .cliutil import progress_bar
 from .converters.base import SYNTH_MARKER, Converter, SequenceRef
@@ -243,16 +243,22 @@ class _Collected:
     source_rates: set[float] = field(default_factory=set)
 
     def add(self, result: Processed) -> None:
-        self.source_rates.add(result.source_fps)
+        self.source_rates.update(result.source_fps)
         table = result.table
         if table.num_rows == 0:
             return
         sp = table.column("split")[0].as_py()
         if sp not in self.writers:
             self.writers[sp] = TrackShardWriter(self.stage, self.dataset, sp, self.fmt, max_rows=self.max_rows)
-        self.writers[sp].write(table)
-        self._count("sequences", sp, 1)
-        self._count("agents", sp, pc.count_distinct(table.column("agent")).as_py())
+        starts = np.cumsum([0, *result.lengths[:-1]])
+        for lo, n in zip(starts, result.lengths):
+            if n:
+                self.writers[sp].write(table.slice(int(lo), n))  # sequence by sequence: shards never split one
+        agent = table.column("agent").to_numpy()
+        new_agent = np.concatenate([[True], agent[1:] != agent[:-1]])
+        new_agent[starts[np.asarray(result.lengths) > 0]] = True  # (sorted by agent within each sequence)
+        self._count("sequences", sp, sum(1 for n in result.lengths if n))
+        self._count("agents", sp, int(new_agent.sum()))
         self._count("frames", sp, table.num_rows)
         for fs, w in zip(self.settings, result.windows):
             self.windows.setdefault((sp, fs.name), []).append(w)
@@ -276,7 +282,7 @@ def _convert_sequences(plan: ConversionPlan, stage: Path, opts: ConvertOptions) 
     job = Job(plan.target_fps, opts.max_gap, plan.settings, opts.stride)
     try:
         for result in processed(plan.conv, plan.dataset, plan.raw, plan.options, plan.refs, job, opts.workers):
-            bar.update(1)
+            bar.update(result.sequences)
             collected.add(result)
     finally:
         bar.close()

@@ -182,43 +182,60 @@ def sequence_table(seq: Sequence, target_fps: Fraction, max_gap: int = 2) -> pa.
     A sequence spanning more than the schema's ``max_sequence_frames`` at ``target_fps`` is refused (naming its
     raw file) before anything is resampled, so a stray frame number cannot ask for an absurd allocation.
     """
+    return sequences_table([seq], target_fps, max_gap)[0]
+
+
+def sequences_table(seqs: list[Sequence], target_fps: Fraction, max_gap: int = 2) -> tuple[pa.Table, list[int]]:
+    """The rows of several sequences of one dataset and split, one sequence after another (each as
+    :func:`sequence_table` gives it), and each sequence's number of rows. One table for many short sequences
+    (NBA's 30-frame samples) costs what one table costs, not one per sequence."""
+    if len({(s.dataset, s.split) for s in seqs}) > 1:
+        raise ValueError("sequences_table: the sequences must share their dataset and split")
     schema = get_schema()
-    check_span(seq, target_fps)
     out_schema = arrow_schema("track")
-    same_rate = Fraction(seq.source_fps) == Fraction(target_fps)
-    resampled = []
-    for track in sorted(seq.agents, key=lambda a: a.agent):
-        f = track.frames
-        if same_rate and len(f) and f[-1] - f[0] == len(f) - 1 and all(m.all() for m in track.present.values()):
-            resampled.append((track, f, track.data, track.present))  # what resample_agent gives, without copies
-            continue
-        f, data, present = resample_agent(track, seq.source_fps, target_fps, max_gap, seq.annotation_step)
-        if len(f):
-            resampled.append((track, f, data, present))
+    resampled = []  # (sequence number, track, frames, data, present)
+    for i, seq in enumerate(seqs):
+        check_span(seq, target_fps)
+        same_rate = Fraction(seq.source_fps) == Fraction(target_fps)
+        for track in sorted(seq.agents, key=lambda a: a.agent):
+            f = track.frames
+            if same_rate and len(f) and f[-1] - f[0] == len(f) - 1 and all(m.all() for m in track.present.values()):
+                resampled.append((i, track, f, track.data, track.present))  # what resample_agent gives, no copies
+                continue
+            f, data, present = resample_agent(track, seq.source_fps, target_fps, max_gap, seq.annotation_step)
+            if len(f):
+                resampled.append((i, track, f, data, present))
     if not resampled:
-        return out_schema.empty_table()
-    lengths = np.array([len(f) for _, f, _, _ in resampled], dtype=np.int64)
+        return out_schema.empty_table(), [0] * len(seqs)
+    lengths = np.array([len(f) for _, _, f, _, _ in resampled], dtype=np.int64)
+    per_sequence = np.bincount([i for i, *_ in resampled], weights=lengths, minlength=len(seqs)).astype(np.int64)
     n = int(lengths.sum())
-    frame = np.concatenate([f for _, f, _, _ in resampled])
-    runs = tuple((t.agent_type, len(f)) for t, f, _, _ in resampled)  # the agent type column, run by run
+    frame = np.concatenate([f for _, _, f, _, _ in resampled])
+    runs = tuple((t.agent_type, len(f)) for _, t, f, _, _ in resampled)  # the agent type column, run by run
+    if len(seqs) == 1:
+        names = repeated_string(seqs[0].name, n)
+    else:
+        names = pa.array([s.name for s in seqs], pa.string()).take(
+            pa.array(np.repeat(np.arange(len(seqs)), per_sequence)))
     arrays = [
-        constant_strings(seq.dataset, n),
-        constant_strings(seq.split, n),
-        repeated_string(seq.name, n),
-        pa.array(np.repeat(np.array([t.agent for t, _, _, _ in resampled], dtype=np.int64), lengths)),
+        constant_strings(seqs[0].dataset, n),
+        constant_strings(seqs[0].split, n),
+        names,
+        pa.array(np.repeat(np.array([t.agent for _, t, _, _, _ in resampled], dtype=np.int64), lengths)),
         _reused(("types", runs), n, lambda: _agent_types(runs)),
         pa.array(frame),
         pa.array(frame_times(frame, target_fps)),
     ]
     for name, mod in schema.modalities.items():
-        if not any(name in data for _, _, data, _ in resampled):  # no agent has it: all null, nothing to copy
+        if not any(name in data for _, _, _, data, _ in resampled):  # no agent has it: all null, nothing to copy
             arrays.append(_null_list(n, mod.size))
             continue
         values = np.concatenate([data[name] if name in data else np.zeros((len(f), mod.size), dtype=np.float32)
-                                 for _, f, data, _ in resampled])
-        present = np.concatenate([p[name] if name in p else np.zeros(len(f), dtype=bool) for _, f, _, p in resampled])
+                                 for _, _, f, data, _ in resampled])
+        present = np.concatenate([p[name] if name in p else np.zeros(len(f), dtype=bool)
+                                  for _, _, f, _, p in resampled])
         arrays.append(fixed_list(values, present))
-    return pa.Table.from_arrays(arrays, schema=out_schema)
+    return pa.Table.from_arrays(arrays, schema=out_schema), per_sequence.tolist()
 
 
 def check_span(seq: Sequence, target_fps: Fraction) -> None:

@@ -1,8 +1,10 @@
 """The per-sequence work of a conversion, in this process or in a pool of worker processes.
 
 Each sequence is read by its converter, resampled into a track table and indexed into windows (and the
-source's own scenes) for every frame setting. :func:`processed` yields the results in the order of the sequence
-list whatever the number of workers, so the output bytes do not depend on it.
+source's own scenes) for every frame setting. Consecutive sequences of one raw file and split are handled as
+one batch (:func:`batches`: one table and one window index for many short sequences, as NBA's 30-frame samples
+are). :func:`processed` yields the batches in the order of the sequence list whatever the number of workers, so
+the output bytes do not depend on it.
 """
 
 from __future__ import annotations
@@ -15,13 +17,14 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import numpy as np
 import pyarrow as pa
 
 from .converters.base import Converter, SequenceRef
 from .converters.registry import get_converter
 from .errors import UnihumotionError
 from .schema import FrameSetting
-from .tables import compact, expand, sequence_table
+from .tables import compact, expand, sequences_table
 from .windows import WINDOW_INPUT, scene_table, window_table
 
 
@@ -35,38 +38,64 @@ class Job:
     stride: int
 
 
+BATCH_LIMIT = 64
+"""At most this many sequences in one batch (they are in memory together)."""
+
+
 class Processed(NamedTuple):
-    """One sequence, converted: its track rows, one window table per frame setting, the source's scenes as
-    (table, number left out) per setting (empty when it defines none), and its source rate."""
+    """A batch of sequences, converted: their track rows one sequence after another, each sequence's number of
+    rows, one window table per frame setting, the source's scenes as (table, number left out) per setting (empty
+    when it defines none), the source rates, and the number of sequences."""
 
     table: pa.Table
+    lengths: tuple[int, ...]
     windows: list[pa.Table]
     scenes: list[tuple[pa.Table, int]]
-    source_fps: float
+    source_fps: tuple[float, ...]
+    sequences: int
 
 
-def process(conv: Converter, ref: SequenceRef, job: Job) -> Processed:
-    """Read one sequence, resample it, and index its windows (and scenes) for every frame setting."""
-    seq = conv.read(ref)
-    table = sequence_table(seq, job.target_fps, job.max_gap)
+def batches(refs: list[SequenceRef]) -> list[list[SequenceRef]]:
+    """The refs in order, consecutive ones of the same raw file and split grouped (at most :data:`BATCH_LIMIT`)."""
+    out: list[list[SequenceRef]] = []
+    for ref in refs:
+        last = out[-1][-1] if out else None
+        if last is not None and len(out[-1]) < BATCH_LIMIT and (last.path, last.split) == (ref.path, ref.split):
+            out[-1].append(ref)
+        else:
+            out.append([ref])
+    return out
+
+
+def process(conv: Converter, refs: list[SequenceRef], job: Job) -> Processed:
+    """Read a batch of sequences (one split), resample them, and index their windows (and scenes) for every
+    frame setting."""
+    seqs = [conv.read(ref) for ref in refs]
+    table, lengths = sequences_table(seqs, job.target_fps, job.max_gap)
     light = table.select(WINDOW_INPUT)
     windows = [window_table(light, fs, job.target_fps, job.stride) for fs in job.settings]
-    scenes = [scene_table(seq.scenes, seq.name, light, fs, job.target_fps, seq.source_fps)
-              for fs in job.settings] if seq.scenes else []
-    return Processed(table, windows, scenes, float(seq.source_fps))
+    scenes: list[tuple[pa.Table, int]] = []
+    offsets = np.cumsum([0, *lengths])
+    for seq, lo, n in zip(seqs, offsets, lengths):
+        if not seq.scenes:
+            continue
+        part = light.slice(int(lo), n)
+        got = [scene_table(seq.scenes, seq.name, part, fs, job.target_fps, seq.source_fps) for fs in job.settings]
+        scenes = got if not scenes else [(pa.concat_tables([a, b]), k + j) for (a, k), (b, j) in zip(scenes, got)]
+    return Processed(table, tuple(lengths), windows, scenes, tuple(float(q.source_fps) for q in seqs), len(refs))
 
 
 def processed(conv: Converter, dataset: str, raw: Path, options: dict[str, Any], refs: list[SequenceRef],
               job: Job, workers: int) -> Iterator[Processed]:
-    """Processed sequences in the order of ``refs``: here with one worker, else in a pool of ``workers``
-    processes (each builds its own converter from ``dataset``, ``raw`` and ``options``)."""
+    """Processed batches (:func:`batches`) in the order of ``refs``: here with one worker, else in a pool of
+    ``workers`` processes (each builds its own converter from ``dataset``, ``raw`` and ``options``)."""
     if workers <= 1:
-        for ref in refs:
-            yield process(conv, ref, job)
+        for batch in batches(refs):
+            yield process(conv, batch, job)
         return
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
     with ctx.Pool(workers, _init_worker, (dataset, str(raw), options, job)) as pool:
-        for result, error in pool.imap(_process_in_worker, refs, chunksize=1):
+        for result, error in pool.imap(_process_in_worker, batches(refs), chunksize=1):
             if error is not None:
                 raise UnihumotionError(error)
             yield _expanded(result)
@@ -80,9 +109,9 @@ def _init_worker(dataset: str, raw: str, options: dict[str, Any], job: Job) -> N
     _WORKER.update(conv=get_converter(dataset)(raw, **options), job=job)
 
 
-def _process_in_worker(ref: SequenceRef) -> tuple[Processed | None, str | None]:
+def _process_in_worker(refs: list[SequenceRef]) -> tuple[Processed | None, str | None]:
     try:
-        return _compacted(process(_WORKER["conv"], ref, _WORKER["job"])), None
+        return _compacted(process(_WORKER["conv"], refs, _WORKER["job"])), None
     except UnihumotionError as err:  # sent back as text: the main process raises it
         return None, str(err)
 
