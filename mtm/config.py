@@ -114,7 +114,6 @@ class ModelConfig:
     pose_pred_seconds: float = 1.0  # pose predicted over the first N s of the future, 0 = whole horizon
     pixel_scale: float = 0.01  # 2D boxes and 2D pose (pixels) are multiplied by this
     cv_anchor: bool = True  # trajectory modes are offsets from the ego's constant-velocity extrapolation
-    anchor_zero_init: bool = False  # with cv_anchor: the trajectory head starts near 0 (an untrained model ~ cv)
     anchor_time_scale: bool = False  # with cv_anchor: offsets = head output x seconds ahead (a mean-velocity correction)
     heading_frame: bool = True  # rotate each scene so the ego's last observed step points along +x (train and eval)
     # 0: one pose query per (future frame, joint), as the paper. N > 0: one query per joint, whose head gives that
@@ -169,7 +168,6 @@ class TrainConfig:
     w_traj: float = 1.0
     w_score: float = 1.0  # paper: 0.1
     w_pose: float = 1.0
-    w_pose_velocity: float = 0.0  # error of the predicted pose's frame-to-frame motion (siMLPe's velocity term)
     val_every: int = 1  # epochs
     val_batches: int = 0  # 0 = the whole val split
     save_every: int = 200  # steps between last.pt writes
@@ -253,8 +251,7 @@ class Config:
             (not t.mirror or not {"bbox2d", "bbox3d"} & set(m.modalities),
              "train.mirror handles traj, pose3d and pose2d only: drop the bbox modalities or the mirror"),
             (t.seed >= 0, "train.seed must be >= 0"),
-            (min(t.w_traj, t.w_score, t.w_pose, t.w_pose_velocity) >= 0,
-             "train.w_traj, w_score, w_pose and w_pose_velocity must be >= 0"),
+            (min(t.w_traj, t.w_score, t.w_pose) >= 0, "train.w_traj, w_score and w_pose must be >= 0"),
             (t.val_every >= 1 and t.log_every >= 1, "train.val_every and train.log_every must be >= 1"),
             (min(t.val_batches, t.save_every, t.max_steps) >= 0, "train.val_batches, save_every and max_steps "
              "must be >= 0"),

@@ -318,9 +318,7 @@ def shipped_recipes() -> list[str]:
 # ------------------------------------------------------------------------------------------------ the plan
 # config fields added after results were recorded: left out of the keys while at their default, so a new option
 # does not orphan the results made without it
-LATER_FIELDS = {("model", "pose_history_knots"): 0, ("train", "w_pose_velocity"): 0.0,
-                ("train", "mirror"): False, ("model", "anchor_zero_init"): False,
-                ("model", "pose_history_rates"): False}
+LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rates"): False, ("train", "mirror"): False}
 
 
 def _key(spec: dict[str, Any]) -> str:

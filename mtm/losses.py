@@ -39,9 +39,5 @@ def compute_loss(out: dict[str, Tensor], b: Batch, w: TrainConfig) -> tuple[Tens
         pj = mpjpe(out["pose"], b.y_pose, ok)
         total = total + w.w_pose * pj
         parts["mpjpe"] = float(pj.detach())
-        if w.w_pose_velocity > 0 and out["pose"].shape[1] > 1:
-            vel = mpjpe(out["pose"].diff(dim=1), b.y_pose.diff(dim=1), ok[:, 1:] & ok[:, :-1])
-            total = total + w.w_pose_velocity * vel
-            parts["velocity"] = float(vel.detach())
     parts["loss"] = float(total.detach())
     return total, parts

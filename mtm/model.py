@@ -211,8 +211,6 @@ class MultiTransmotion(nn.Module):
         self.pose_head = nn.Linear(d, 3 * max(cfg.pose_query_knots, 1))
         self._layouts: dict[tuple, tuple[Tensor, Tensor, Tensor]] = {}  # (type, time, joint) per frame setting
         self.apply(self._init)
-        if cfg.cv_anchor and cfg.anchor_zero_init:  # offsets from constant velocity start at millimetres (not 0:
-            nn.init.normal_(self.traj_head.weight, std=1e-3)  # K identical modes would stay identical)
 
     @staticmethod
     def _init(m: nn.Module) -> None:

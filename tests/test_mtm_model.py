@@ -294,22 +294,3 @@ def test_one_model_across_frame_settings_matches_fresh_models() -> None:
             fresh.load_state_dict(state)
             assert torch.equal(fresh(b)["traj"], got)
 
-
-def test_velocity_term_counts_motion_errors_not_offsets() -> None:
-    cfg = tiny_cfg()
-    b = _batch(cfg)
-    model = MultiTransmotion(cfg.model, cfg.mask).eval()
-    out = dict(model(b))
-    assert b.y_pose.shape[1] > 1 and bool(b.y_pose_valid.any())
-    out["pose"] = b.y_pose + 0.3  # every frame off by one constant: a position error, no motion error
-    out["pose_valid"] = torch.ones_like(b.y_pose_valid)
-    cfg.train.w_pose_velocity = 2.0
-    loss, parts = compute_loss(out, b, cfg.train)
-    assert parts["velocity"] == pytest.approx(0.0, abs=1e-6) and parts["mpjpe"] > 0.5
-    wiggle = b.y_pose.clone()
-    wiggle[:, 1::2] += 0.01  # every other frame: small positions error, twice as large a motion error
-    out["pose"] = wiggle
-    _, parts = compute_loss(out, b, cfg.train)
-    assert parts["velocity"] == pytest.approx(0.01 * 3 ** 0.5, rel=1e-3)
-    cfg.train.w_pose_velocity = 0.0
-    assert "velocity" not in compute_loss(out, b, cfg.train)[1]

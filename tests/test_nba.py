@@ -175,3 +175,33 @@ def test_end_to_end_synthetic_and_real(tmp_path: Path, raw: Path) -> None:
     assert led.sum() == 10 * 11 * 30
     idx = np.array([int(s.rsplit("_", 1)[1]) for s in seq[led]])
     np.testing.assert_array_equal(traj[led], (arr[idx, frame[led], agent[led]] * 0.3048).astype(np.float32))
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "hdf5"])
+def test_batched_sequences_give_the_bytes_of_one_at_a_time(tmp_path: Path, raw: Path, monkeypatch: pytest.MonkeyPatch,
+                                                         fmt: str) -> None:
+    """The many LED samples of one file are converted in batches (one table and one window index per batch):
+    the shards, indexes and manifest counts are those of converting them one at a time, with any worker count,
+    also when a shard rolls over inside a batch."""
+    from unihumotion import workers
+    from unihumotion.convert import convert_dataset
+
+    from .conftest import tree_bytes
+
+    refs = NbaConverter(raw).sequences()
+    groups = workers.batches(refs)
+    assert len(groups) < len(refs) and [r for g in groups for r in g] == refs
+    assert all(len({(r.path, r.split) for r in g}) == 1 and len(g) <= workers.BATCH_LIMIT for g in groups)
+    convert_dataset("nba", raw, tmp_path / "batched", fmt=fmt, max_rows_per_shard=2_000)
+    convert_dataset("nba", raw, tmp_path / "workers", fmt=fmt, max_rows_per_shard=2_000, workers=2)
+    monkeypatch.setattr(workers, "BATCH_LIMIT", 1)
+    assert len(workers.batches(refs)) == len(refs)
+    convert_dataset("nba", raw, tmp_path / "single", fmt=fmt, max_rows_per_shard=2_000)
+    single = tree_bytes(tmp_path / "single")
+    assert sum(1 for name in single if "/tracks/" in f"/{name}") > 2  # it did roll over
+    for other in ("batched", "workers"):
+        a = json.loads((tmp_path / other / "manifest.json").read_text())
+        b = json.loads((tmp_path / "single" / "manifest.json").read_text())
+        assert a["datasets"] == b["datasets"] and a["shards"] == b["shards"]
+        assert {k: v for k, v in tree_bytes(tmp_path / other).items() if k != "manifest.json"} == \
+            {k: v for k, v in single.items() if k != "manifest.json"}

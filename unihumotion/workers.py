@@ -74,14 +74,10 @@ def process(conv: Converter, refs: list[SequenceRef], job: Job) -> Processed:
     table, lengths = sequences_table(seqs, job.target_fps, job.max_gap)
     light = table.select(WINDOW_INPUT)
     windows = [window_table(light, fs, job.target_fps, job.stride) for fs in job.settings]
-    scenes: list[tuple[pa.Table, int]] = []
-    offsets = np.cumsum([0, *lengths])
-    for seq, lo, n in zip(seqs, offsets, lengths):
-        if not seq.scenes:
-            continue
-        part = light.slice(int(lo), n)
-        got = [scene_table(seq.scenes, seq.name, part, fs, job.target_fps, seq.source_fps) for fs in job.settings]
-        scenes = got if not scenes else [(pa.concat_tables([a, b]), k + j) for (a, k), (b, j) in zip(scenes, got)]
+    per_sequence = [[scene_table(seq.scenes, seq.name, light.slice(int(lo), n), fs, job.target_fps, seq.source_fps)
+                     for fs in job.settings]
+                    for seq, lo, n in zip(seqs, np.cumsum([0, *lengths]), lengths) if seq.scenes]
+    scenes = [(pa.concat_tables([t for t, _ in got]), sum(k for _, k in got)) for got in zip(*per_sequence)]
     return Processed(table, tuple(lengths), windows, scenes, tuple(float(q.source_fps) for q in seqs), len(refs))
 
 
