@@ -72,6 +72,7 @@ def history_frames_back(n_frames: int, knots: int) -> Tensor:
     return (n_frames - 1) * (torch.arange(1, knots + 1, dtype=torch.float64) / knots) ** 2
 
 
+@functools.lru_cache(maxsize=32)
 def history_weights(n_frames: int, knots: int) -> Tensor:
     """(knots, n_frames) linear-interpolation weights of the observed frames at ``knots`` times back from the last
     one: knot k (1-based) lies (k / knots)**2 of the observation's span back, so the knots are densest near the

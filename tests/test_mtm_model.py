@@ -293,4 +293,3 @@ def test_one_model_across_frame_settings_matches_fresh_models() -> None:
             fresh = MultiTransmotion(cfg.model, cfg.mask).eval()
             fresh.load_state_dict(state)
             assert torch.equal(fresh(b)["traj"], got)
-

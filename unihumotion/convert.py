@@ -282,7 +282,7 @@ def _convert_sequences(plan: ConversionPlan, stage: Path, opts: ConvertOptions) 
     job = Job(plan.target_fps, opts.max_gap, plan.settings, opts.stride)
     try:
         for result in processed(plan.conv, plan.dataset, plan.raw, plan.options, plan.refs, job, opts.workers):
-            bar.update(result.sequences)
+            bar.update(len(result.lengths))
             collected.add(result)
     finally:
         bar.close()

@@ -44,15 +44,14 @@ BATCH_LIMIT = 64
 
 class Processed(NamedTuple):
     """A batch of sequences, converted: their track rows one sequence after another, each sequence's number of
-    rows, one window table per frame setting, the source's scenes as (table, number left out) per setting (empty
-    when it defines none), the source rates, and the number of sequences."""
+    rows (one entry per sequence), one window table per frame setting, the source's scenes as (table, number left
+    out) per setting (empty when it defines none), and the source rates."""
 
     table: pa.Table
     lengths: tuple[int, ...]
     windows: list[pa.Table]
     scenes: list[tuple[pa.Table, int]]
     source_fps: tuple[float, ...]
-    sequences: int
 
 
 def batches(refs: list[SequenceRef]) -> list[list[SequenceRef]]:
@@ -78,7 +77,7 @@ def process(conv: Converter, refs: list[SequenceRef], job: Job) -> Processed:
                      for fs in job.settings]
                     for seq, lo, n in zip(seqs, np.cumsum([0, *lengths]), lengths) if seq.scenes]
     scenes = [(pa.concat_tables([t for t, _ in got]), sum(k for _, k in got)) for got in zip(*per_sequence)]
-    return Processed(table, tuple(lengths), windows, scenes, tuple(float(q.source_fps) for q in seqs), len(refs))
+    return Processed(table, tuple(lengths), windows, scenes, tuple(float(q.source_fps) for q in seqs))
 
 
 def processed(conv: Converter, dataset: str, raw: Path, options: dict[str, Any], refs: list[SequenceRef],
