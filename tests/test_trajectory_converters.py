@@ -63,6 +63,36 @@ def test_same_input_gives_byte_identical_shards(tmp_path):
     assert tree_bytes(tmp_path / "c") == tree_bytes(tmp_path / "d")
 
 
+@pytest.mark.parametrize("fmt", ["parquet", "hdf5"])
+def test_chunks_written_in_workers_give_the_same_bytes_for_any_worker_count(tmp_path, monkeypatch, fmt):
+    """Workers convert chunks of the sequence list and write their track parts themselves: the chunks depend on
+    the raw files only, so 1, 2 and 3 workers write the same bytes, and the rows are those of a one-chunk run."""
+    from unihumotion import workers
+    from unihumotion.convert import apply_splits
+
+    raw = synth(tmp_path, "trajnetpp", size=7)
+    convert_dataset("trajnetpp", raw, tmp_path / "whole", fmt=fmt)  # small: one chunk
+    monkeypatch.setattr(workers, "CHUNK_BYTES", (1, 1 << 40))
+    monkeypatch.setattr(workers, "CHUNKS", 3)
+    refs = apply_splits(get_converter("trajnetpp")(raw).sequences(), None)
+    chunks = workers.chunks(refs)
+    assert [r for c in chunks for r in c] == refs and len(chunks) == 3
+    assert all(len({r.split for r in c}) == 1 for c in chunks)
+    for n in (1, 2, 3):
+        convert_dataset("trajnetpp", raw, tmp_path / f"w{n}", fmt=fmt, workers=n)
+    got = {n: tree_bytes(tmp_path / f"w{n}") for n in (1, 2, 3)}
+    parts = [name for name in got[1] if name.startswith("tracks/")]
+    assert len(parts) == 3 and not any("/." in name for name in got[1])  # one part per chunk, none left hidden
+    manifests = {n: json.loads(got[n].pop("manifest.json")) for n in got}
+    assert got[1] == got[2] == got[3]
+    assert manifests[1]["shards"] == manifests[2]["shards"] == manifests[3]["shards"]
+    whole, chunked = unihumotion.open(tmp_path / "whole"), unihumotion.open(tmp_path / "w2")
+    assert chunked.tracks().equals(whole.tracks())
+    assert chunked.manifest.datasets == whole.manifest.datasets
+    assert tree_bytes(tmp_path / "w2" / "windows") == tree_bytes(tmp_path / "whole" / "windows")
+    assert validate(tmp_path / "w2").ok
+
+
 def test_parquet_hdf5_round_trip(tmp_path):
     raw = synth(tmp_path, "eth_ucy")
     convert_dataset("eth_ucy", raw, tmp_path / "pq")

@@ -4,8 +4,9 @@
    ``--split`` and the ``--num-shards`` slice);
 2. under OUT's lock, in a staged copy of it (:mod:`unihumotion.staging`), the manifest loses what it held of the
    dataset;
-3. every sequence is read, resampled and indexed (:mod:`unihumotion.workers`), in the order of the list, and
-   :class:`_Collected` writes its track rows and keeps its windows and scenes;
+3. every sequence is read, resampled, indexed and its track rows written (:mod:`unihumotion.workers`, chunk by
+   chunk, in this process or in workers), and :class:`_Collected` numbers the chunks' track parts in the order
+   of the list and keeps their windows and scenes;
 4. the window and scene indexes are written, the dataset's manifest entry made, and the staged OUT swapped in.
 """
 
@@ -20,7 +21,6 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pyarrow as pa
 
 from .cliutil import progress_bar
@@ -31,9 +31,9 @@ from .manifest import DatasetEntry, Manifest
 from .outfiles import write_windows, written_entry
 from .paths import inside
 from .schema import FrameSetting, exact_fps, fps_label, get_schema
-from .shards import MANIFEST, TrackShardWriter
+from .shards import MANIFEST, track_shard_path
 from .staging import locked_output, staged_output, warn
-from .workers import Job, Processed, processed
+from .workers import Converted, Job, converted
 
 
 @dataclass(frozen=True)
@@ -227,67 +227,49 @@ def _manifest_without(out: Path, stage: Path, dataset: str, overwrite: bool) -> 
 
 @dataclass
 class _Collected:
-    """What the converted sequences add up to: one track shard writer per split (written as they come), the
-    window and scene tables per (split, setting), and the counts of the manifest entry."""
+    """What the converted chunks add up to: the track parts per split (renamed ``part-NNNNN`` in the order of the
+    chunks), the window and scene tables per (split, setting), and the counts of the manifest entry."""
 
     stage: Path
     dataset: str
     fmt: str
-    max_rows: int
     settings: tuple[FrameSetting, ...]
-    writers: dict[str, TrackShardWriter] = field(default_factory=dict)
+    shards: dict[str, list[tuple[str, int]]] = field(default_factory=dict)
     windows: dict[tuple[str, str], list[pa.Table]] = field(default_factory=dict)
     scenes: dict[tuple[str, str], list[pa.Table]] = field(default_factory=dict)
     scenes_left_out: int = 0  # source scenes whose ego lacks a trajectory on some frame (e.g. cut by --max-gap)
     counts: dict[str, dict[str, int]] = field(default_factory=lambda: {"sequences": {}, "agents": {}, "frames": {}})
     source_rates: set[float] = field(default_factory=set)
 
-    def add(self, result: Processed) -> None:
-        self.source_rates.update(result.source_fps)
-        table = result.table
-        if table.num_rows == 0:
+    def add(self, c: Converted) -> None:
+        self.source_rates.update(c.source_fps)
+        self.scenes_left_out += c.scenes_left_out
+        if not c.frames:
             return
-        sp = table.column("split")[0].as_py()
-        if sp not in self.writers:
-            self.writers[sp] = TrackShardWriter(self.stage, self.dataset, sp, self.fmt, max_rows=self.max_rows)
-        starts = np.cumsum([0, *result.lengths[:-1]])
-        for lo, n in zip(starts, result.lengths):
-            if n:
-                self.writers[sp].write(table.slice(int(lo), n))  # sequence by sequence: shards never split one
-        agent = table.column("agent").to_numpy()
-        new_agent = np.concatenate([[True], agent[1:] != agent[:-1]])
-        new_agent[starts[np.asarray(result.lengths) > 0]] = True  # (sorted by agent within each sequence)
-        self._count("sequences", sp, sum(1 for n in result.lengths if n))
-        self._count("agents", sp, int(new_agent.sum()))
-        self._count("frames", sp, table.num_rows)
-        for fs, w in zip(self.settings, result.windows):
-            self.windows.setdefault((sp, fs.name), []).append(w)
-        for fs, (sc, left_out) in zip(self.settings, result.scenes):
-            if sc.num_rows:
-                self.scenes.setdefault((sp, fs.name), []).append(sc)
-            self.scenes_left_out += left_out
-
-    def _count(self, what: str, split: str, n: int) -> None:
-        self.counts[what][split] = self.counts[what].get(split, 0) + n
-
-    def close(self) -> None:
-        for w in self.writers.values():
-            w.close()
+        sp = c.split
+        parts = self.shards.setdefault(sp, [])
+        for rel, rows in c.parts:
+            final = track_shard_path(self.dataset, sp, len(parts), self.fmt)
+            os.replace(self.stage / rel, self.stage / final)
+            parts.append((final, rows))
+        for what in ("sequences", "agents", "frames"):
+            self.counts[what][sp] = self.counts[what].get(sp, 0) + getattr(c, what)
+        for fs, ws, ss in zip(self.settings, c.windows, c.scenes):
+            self.windows.setdefault((sp, fs.name), []).extend(ws)
+            if ss:
+                self.scenes.setdefault((sp, fs.name), []).extend(ss)
 
 
 def _convert_sequences(plan: ConversionPlan, stage: Path, opts: ConvertOptions) -> _Collected:
     """Convert every planned sequence (with ``opts.workers`` processes), writing the track shards into the stage."""
-    collected = _Collected(stage, plan.dataset, opts.fmt, opts.max_rows_per_shard, plan.settings)
-    bar = progress_bar(len(plan.refs), f"converting {plan.dataset}", opts.progress, unit="seq")
-    job = Job(plan.target_fps, opts.max_gap, plan.settings, opts.stride)
-    try:
-        for result in processed(plan.conv, plan.dataset, plan.raw, plan.options, plan.refs, job, opts.workers):
-            bar.update(len(result.lengths))
-            collected.add(result)
-    finally:
-        bar.close()
-        collected.close()
-    if not collected.writers:
+    collected = _Collected(stage, plan.dataset, opts.fmt, plan.settings)
+    job = Job(plan.target_fps, opts.max_gap, plan.settings, opts.stride, str(stage), plan.dataset, opts.fmt,
+              opts.max_rows_per_shard)
+    with progress_bar(len(plan.refs), f"converting {plan.dataset}", opts.progress, unit="seq") as bar:
+        for chunk in converted(plan.conv, plan.dataset, plan.raw, plan.options, plan.refs, job, opts.workers,
+                               bar.update):
+            collected.add(chunk)
+    if not collected.shards:
         raise UnihumotionError(f"no track rows were produced from {len(plan.refs)} sequence(s)", plan.raw)
     return collected
 
@@ -297,8 +279,8 @@ def _convert_sequences(plan: ConversionPlan, stage: Path, opts: ConvertOptions) 
 
 def _write_indexes(stage: Path, manifest: Manifest, plan: ConversionPlan, collected: _Collected, fmt: str) -> None:
     """Record the track shards, write the window and scene indexes of every split, record the settings."""
-    for sp, w in sorted(collected.writers.items()):
-        for rel, rows in w.shards:
+    for sp, parts in sorted(collected.shards.items()):
+        for rel, rows in parts:
             manifest.shards.append(written_entry(stage, rel, rows, fmt, "tracks", plan.dataset, sp))
         for fs in plan.settings:
             write_windows(stage, manifest, plan.dataset, sp, fs.name, collected.windows.get((sp, fs.name), []))
@@ -317,7 +299,7 @@ def _dataset_entry(plan: ConversionPlan, collected: _Collected, opts: ConvertOpt
         converter=plan.dataset,
         source_fps=sorted(collected.source_rates),
         target_fps=float(plan.target_fps),
-        splits=sorted(collected.writers),
+        splits=sorted(collected.shards),
         sequences=collected.counts["sequences"],
         agents=collected.counts["agents"],
         frames=collected.counts["frames"],

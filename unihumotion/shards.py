@@ -31,6 +31,14 @@ def track_shard_path(dataset: str, split: str, part: int, fmt: str) -> str:
     return f"{TRACKS_DIR}/{dataset}/{split}/part-{part:05d}{FORMATS[fmt]}"
 
 
+def chunk_part_path(dataset: str, split: str, chunk: int, part: int, fmt: str) -> str:
+    """Where a worker writes part ``part`` of the tracks of conversion chunk ``chunk`` (a hidden name next to the
+    final parts); the conversion renames it to its :func:`track_shard_path` once the chunks before it are in."""
+    check_name(dataset, "dataset name")
+    check_name(split, "split name")
+    return f"{TRACKS_DIR}/{dataset}/{split}/.chunk-{chunk:05d}-part-{part:05d}{FORMATS[fmt]}"
+
+
 def window_path(dataset: str, split: str, setting: str, kind: str = "windows") -> str:
     """Where the windows (or, with kind "scenes", the source's benchmark scenes) of one frame setting live."""
     check_name(dataset, "dataset name")
@@ -50,14 +58,15 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
 
 class TrackShardWriter:
     """Streams sequence tables into ``part-NNNNN`` files of one (dataset, split), rolling over every
-    ``max_rows`` rows (never inside a sequence). Returns the list of written shard paths (relative)."""
+    ``max_rows`` rows (never inside a sequence). Returns the list of written shard paths (relative).
+    With ``chunk``, the files are that conversion chunk's parts (:func:`chunk_part_path`)."""
 
     def __init__(self, root: Path, dataset: str, split: str, fmt: str, max_rows: int = 2_000_000,
-                 row_group_rows: int = 65_536):
+                 row_group_rows: int = 65_536, chunk: int | None = None):
         if fmt not in FORMATS:
             raise UnihumotionError(f"unknown format {fmt!r}; choose parquet or hdf5")
         self.root, self.dataset, self.split, self.fmt = root, dataset, split, fmt
-        self.max_rows, self.row_group_rows = max_rows, row_group_rows
+        self.max_rows, self.row_group_rows, self.chunk = max_rows, row_group_rows, chunk
         self.part, self.rows_in_part = -1, 0
         self.shards: list[tuple[str, int]] = []
         self._pq: pq.ParquetWriter | None = None
@@ -69,7 +78,10 @@ class TrackShardWriter:
         self._close_part()
         self.part += 1
         self.rows_in_part = 0
-        rel = track_shard_path(self.dataset, self.split, self.part, self.fmt)
+        if self.chunk is None:
+            rel = track_shard_path(self.dataset, self.split, self.part, self.fmt)
+        else:
+            rel = chunk_part_path(self.dataset, self.split, self.chunk, self.part, self.fmt)
         path = self.root / rel
         path.parent.mkdir(parents=True, exist_ok=True)
         self.shards.append((rel, 0))

@@ -1,17 +1,21 @@
 """The per-sequence work of a conversion, in this process or in a pool of worker processes.
 
-Each sequence is read by its converter, resampled into a track table and indexed into windows (and the
-source's own scenes) for every frame setting. Consecutive sequences of one raw file and split are handled as
-one batch (:func:`batches`: one table and one window index for many short sequences, as NBA's 30-frame samples
-are). :func:`processed` yields the batches in the order of the sequence list whatever the number of workers, so
-the output bytes do not depend on it.
+The sequence list is cut into chunks (:func:`chunks`: consecutive sequences of one split, about a sixteenth of
+the raw bytes each), and each chunk is converted where it runs (:func:`convert_chunk`): its sequences are read by
+the converter, resampled into track tables and indexed into windows (and the source's own scenes) for every frame
+setting, and its track rows are written into the chunk's own shard parts. Consecutive sequences of one raw file
+are handled as one batch inside a chunk (:func:`batches`: one table and one window index for many short
+sequences, as NBA's 30-frame samples are). :func:`converted` yields the chunks in the order of the sequence list
+whatever the number of workers, and the chunks depend only on the sequences and the raw files' sizes, so the
+output bytes do not depend on the number of workers.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import signal
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -24,6 +28,7 @@ from .converters.base import Converter, SequenceRef
 from .converters.registry import get_converter
 from .errors import UnihumotionError
 from .schema import FrameSetting
+from .shards import TrackShardWriter
 from .tables import compact, expand, sequences_table
 from .windows import WINDOW_INPUT, scene_table, window_table
 
@@ -36,10 +41,19 @@ class Job:
     max_gap: int
     settings: tuple[FrameSetting, ...]
     stride: int
+    stage: str  # where the track parts are written
+    dataset: str
+    fmt: str
+    max_rows: int  # per track part
 
 
 BATCH_LIMIT = 64
 """At most this many sequences in one batch (they are in memory together)."""
+
+CHUNKS = 16
+"""A conversion is cut into about this many chunks (the units of work a worker takes) ..."""
+CHUNK_BYTES = (4 << 20, 64 << 20)
+"""... each of at least and at most this many bytes of raw files: a small dataset is one chunk per split."""
 
 
 class Processed(NamedTuple):
@@ -66,6 +80,34 @@ def batches(refs: list[SequenceRef]) -> list[list[SequenceRef]]:
     return out
 
 
+def chunks(refs: list[SequenceRef]) -> list[list[SequenceRef]]:
+    """The refs in order, cut into runs of consecutive refs of one split of about ``1 / CHUNKS`` of the raw bytes
+    each (within :data:`CHUNK_BYTES`; a file holding several sequences counts its size evenly among them)."""
+    per_file: dict[str, int] = {}
+    for ref in refs:
+        per_file[ref.path] = per_file.get(ref.path, 0) + 1
+    size = {path: _file_size(path) / n for path, n in per_file.items()}
+    lo, hi = CHUNK_BYTES
+    target = min(max(sum(size[r.path] for r in refs) / CHUNKS, lo), hi)
+    out: list[list[SequenceRef]] = []
+    filled = 0.0
+    for ref in refs:
+        if out and out[-1][-1].split == ref.split and filled < target:
+            out[-1].append(ref)
+            filled += size[ref.path]
+        else:
+            out.append([ref])
+            filled = size[ref.path]
+    return out
+
+
+def _file_size(path: str) -> int:
+    try:
+        return os.stat(path).st_size
+    except OSError:  # the converter names the file when it reads it
+        return 0
+
+
 def process(conv: Converter, refs: list[SequenceRef], job: Job) -> Processed:
     """Read a batch of sequences (one split), resample them, and index their windows (and scenes) for every
     frame setting."""
@@ -80,19 +122,82 @@ def process(conv: Converter, refs: list[SequenceRef], job: Job) -> Processed:
     return Processed(table, tuple(lengths), windows, scenes, tuple(float(q.source_fps) for q in seqs))
 
 
-def processed(conv: Converter, dataset: str, raw: Path, options: dict[str, Any], refs: list[SequenceRef],
-              job: Job, workers: int) -> Iterator[Processed]:
-    """Processed batches (:func:`batches`) in the order of ``refs``: here with one worker, else in a pool of
-    ``workers`` processes (each builds its own converter from ``dataset``, ``raw`` and ``options``)."""
-    if workers <= 1:
+class Converted(NamedTuple):
+    """One chunk, converted: its track parts (paths relative to the stage, rows), the manifest counts, the window
+    tables per frame setting and the source's scenes per setting (one table per batch), the source scenes left out,
+    the source rates, and how many sequences it had."""
+
+    split: str
+    parts: list[tuple[str, int]]
+    sequences: int
+    agents: int
+    frames: int
+    windows: list[list[pa.Table]]
+    scenes: list[list[pa.Table]]
+    scenes_left_out: int
+    source_fps: tuple[float, ...]
+    refs: int
+
+
+def convert_chunk(conv: Converter, refs: list[SequenceRef], job: Job, chunk: int,
+                  progress: Callable[[int], None] | None = None) -> Converted:
+    """Convert the refs of chunk number ``chunk`` (one split) batch by batch, writing their track rows sequence by
+    sequence into the chunk's parts (a part never splits a sequence); ``progress`` is told each batch's size."""
+    split = refs[0].split
+    writer = TrackShardWriter(Path(job.stage), job.dataset, split, job.fmt, max_rows=job.max_rows, chunk=chunk)
+    windows: list[list[pa.Table]] = [[] for _ in job.settings]
+    scenes: list[list[pa.Table]] = [[] for _ in job.settings]
+    sequences = agents = frames = left_out = 0
+    rates: list[float] = []
+    try:
         for batch in batches(refs):
-            yield process(conv, batch, job)
+            p = process(conv, batch, job)
+            rates += p.source_fps
+            if progress is not None:
+                progress(len(batch))
+            if p.table.num_rows == 0:
+                continue
+            starts = np.cumsum([0, *p.lengths[:-1]])
+            for lo, n in zip(starts, p.lengths):
+                if n:
+                    writer.write(p.table.slice(int(lo), n))
+            agent = p.table.column("agent").to_numpy()
+            new_agent = np.concatenate([[True], agent[1:] != agent[:-1]])
+            new_agent[starts[np.asarray(p.lengths) > 0]] = True  # (sorted by agent within each sequence)
+            sequences += sum(1 for n in p.lengths if n)
+            agents += int(new_agent.sum())
+            frames += p.table.num_rows
+            for got, w in zip(windows, p.windows):
+                got.append(w)
+            for got, (sc, k) in zip(scenes, p.scenes):
+                if sc.num_rows:
+                    got.append(sc)
+                left_out += k
+    finally:
+        parts = writer.close()
+    return Converted(split, parts, sequences, agents, frames, windows, scenes, left_out, tuple(rates), len(refs))
+
+
+def converted(conv: Converter, dataset: str, raw: Path, options: dict[str, Any], refs: list[SequenceRef],
+              job: Job, workers: int, progress: Callable[[int], None] | None = None) -> Iterator[Converted]:
+    """The chunks of ``refs`` (:func:`chunks`), converted, in order: here with one worker, else in a pool of
+    ``workers`` processes (each builds its own converter from ``dataset``, ``raw`` and ``options``, and writes its
+    chunks' track parts itself). ``progress`` is told how many sequences are done, batch by batch here and chunk
+    by chunk from a pool."""
+    work = list(enumerate(chunks(refs)))
+    if workers <= 1 or len(work) == 1:
+        for i, chunk in work:
+            yield convert_chunk(conv, chunk, job, i, progress)
         return
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    with ctx.Pool(workers, _init_worker, (dataset, str(raw), options, job)) as pool:
-        for result, error in pool.imap(_process_in_worker, batches(refs), chunksize=1):
+    if ctx.get_start_method() == "fork":
+        pa.array(np.zeros(1))  # pyarrow imports pandas on its first use (0.4 s): once here, not in every worker
+    with ctx.Pool(min(workers, len(work)), _init_worker, (dataset, str(raw), options, job)) as pool:
+        for result, error in pool.imap(_convert_in_worker, work, chunksize=1):
             if error is not None:
                 raise UnihumotionError(error)
+            if progress is not None:
+                progress(result.refs)
             yield _expanded(result)
 
 
@@ -104,20 +209,21 @@ def _init_worker(dataset: str, raw: str, options: dict[str, Any], job: Job) -> N
     _WORKER.update(conv=get_converter(dataset)(raw, **options), job=job)
 
 
-def _process_in_worker(refs: list[SequenceRef]) -> tuple[Processed | None, str | None]:
+def _convert_in_worker(work: tuple[int, list[SequenceRef]]) -> tuple[Converted | None, str | None]:
+    chunk, refs = work
     try:
-        return _compacted(process(_WORKER["conv"], refs, _WORKER["job"])), None
+        return _compacted(convert_chunk(_WORKER["conv"], refs, _WORKER["job"], chunk)), None
     except UnihumotionError as err:  # sent back as text: the main process raises it
         return None, str(err)
 
 
-def _compacted(p: Processed) -> Processed:
+def _compacted(c: Converted) -> Converted:
     """What a worker sends back: every table without its constant columns (see :func:`unihumotion.tables.compact`)."""
-    return p._replace(table=compact(p.table), windows=[compact(w) for w in p.windows],
-                      scenes=[(compact(t), left_out) for t, left_out in p.scenes])
+    return c._replace(windows=[[compact(w) for w in ws] for ws in c.windows],
+                      scenes=[[compact(t) for t in ts] for ts in c.scenes])
 
 
-def _expanded(p: Processed) -> Processed:
+def _expanded(c: Converted) -> Converted:
     """Undo :func:`_compacted` in the main process."""
-    return p._replace(table=expand(p.table), windows=[expand(w) for w in p.windows],
-                      scenes=[(expand(t), left_out) for t, left_out in p.scenes])
+    return c._replace(windows=[[expand(w) for w in ws] for ws in c.windows],
+                      scenes=[[expand(t) for t in ts] for ts in c.scenes])
