@@ -125,6 +125,10 @@ class ModelConfig:
     # quadratically (denser near the present): a long history for the price of one token per joint
     pose_history_knots: int = 0
     pose_history_rates: bool = False  # history offsets divided by their time back (mean velocities, m/s)
+    # with pose_query_knots: each joint's query also carries the motion that followed the past 0.4 s segments most
+    # like the last 0.4 s (a softmax over their distances, as HRI's motion attention but without learned keys), and
+    # the head adds that motion with a learned gain per knot (from 0): a periodic motion's next step from its last
+    pose_retrieval: bool = False
 
     def resolved(self) -> ModelConfig:
         """Copy with schema-dependent zeros filled in."""
@@ -229,6 +233,7 @@ class Config:
             (m.pose_obs_seconds >= 0 and m.pose_pred_seconds >= 0, "model.pose_obs/pred_seconds must be >= 0"),
             (m.pose_query_knots >= 0, "model.pose_query_knots must be >= 0"),
             (m.pose_history_knots >= 0, "model.pose_history_knots must be >= 0"),
+            (not m.pose_retrieval or m.pose_query_knots > 0, "model.pose_retrieval needs model.pose_query_knots > 0"),
             (m.pixel_scale > 0, "model.pixel_scale must be > 0"),
             (0.0 <= m.dropout < 1.0, "model.dropout must be in [0, 1)"),
             (set(m.modalities) <= set(MODALITIES) and "traj" in m.modalities,

@@ -318,7 +318,8 @@ def shipped_recipes() -> list[str]:
 # ------------------------------------------------------------------------------------------------ the plan
 # config fields added after results were recorded: left out of the keys while at their default, so a new option
 # does not orphan the results made without it
-LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rates"): False, ("train", "mirror"): False}
+LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rates"): False, ("train", "mirror"): False,
+                ("model", "pose_retrieval"): False}
 
 
 def _key(spec: dict[str, Any]) -> str:

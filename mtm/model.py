@@ -89,6 +89,33 @@ def history_weights(n_frames: int, knots: int) -> Tensor:
     return w.float()
 
 
+RETRIEVAL_SECONDS = 0.4
+"""How much of the recent past ``model.pose_retrieval`` matches against the earlier observation."""
+
+
+def retrieved_motion(x: Tensor, n_match: int, n_future: int, tau: float = 0.25) -> Tensor:
+    """The motion that followed the past segments most like the present one: x (B, A, Tpo, J, 3) observed poses
+    -> (B, A, J, n_future, 3). Every earlier segment of ``n_match`` frames that still has ``n_future`` observed
+    frames after it is compared with the last ``n_match`` frames (mean squared distance over frames, joints and
+    axes); the offsets of each one's next ``n_future`` frames from its last frame are averaged with weights
+    softmax(-distance / (tau x the mean distance)). Zeros when the observation holds no such segment."""
+    B, A, Tpo, J, _ = x.shape
+    S = Tpo - n_match - n_future + 1  # candidate segments
+    if S < 1:
+        return x.new_zeros(B, A, J, n_future, 3)
+    ar = functools.partial(torch.arange, device=x.device)
+    segments = x[:, :, ar(S)[:, None] + ar(n_match)]  # (B, A, S, n_match, J, 3)
+    dist = (segments - x[:, :, None, -n_match:]).square().sum(-1).mean((-1, -2))  # (B, A, S)
+    w = torch.softmax(-dist / (tau * dist.mean(-1, keepdim=True) + 1e-12), -1)
+    after = x[:, :, ar(S)[:, None] + n_match + ar(n_future)] - x[:, :, ar(S) + n_match - 1, None]  # (B, A, S, T, J, 3)
+    return torch.einsum("bas,bastjc->bajtc", w, after)
+
+
+def knot_frames(n_frames: int, knots: int) -> Tensor:
+    """(knots,) the predicted frame (0-based) each knot falls on or just after: knot k (1-based) at k / knots."""
+    return torch.ceil(torch.arange(1, knots + 1, dtype=torch.float64) * n_frames / knots).long() - 1
+
+
 def stride(fps: float, max_fps: int) -> int:
     s = round(max_fps / fps)
     if s < 1 or abs(s * fps - max_fps) > 1e-6 * max_fps:
@@ -160,8 +187,10 @@ class AgentTokens:
     time: Tensor  # (L,) index on the max_fps grid (obs: counting back from the last observation; future: forward)
     joint: Tensor  # (L,) joint identity: 0..J-1 3D joints, J..2J-1 2D joints, 2J none
     start: dict[int, int]  # first layout position of each type present
-    feat: Tensor  # (R, L, f) coordinates, each type in its FEATURE_SLICES columns (f = 18 + 3 history knots)
+    feat: Tensor  # (R, L, f) coordinates, each type in its FEATURE_SLICES columns (f = 18 + 3 history knots
+    #               + 3 query knots with pose_retrieval)
     ok: Tensor  # (R, L) bool: the token exists
+    motion: Tensor | None = None  # (B, J, knots, 3) the ego's retrieved motion at the knots (pose_retrieval)
 
 
 @dataclass
@@ -198,7 +227,8 @@ class MultiTransmotion(nn.Module):
                              persistent=False)
         # with pose_history_knots, a 3D-pose token also carries its joint's offsets at the history knots, in columns
         # past the 18 of FEATURE_SLICES
-        self.n_features = N_FEATURES + 3 * cfg.pose_history_knots
+        self.n_history = N_FEATURES + 3 * cfg.pose_history_knots  # the history tokens' columns end here ...
+        self.n_features = self.n_history + (3 * cfg.pose_query_knots if cfg.pose_retrieval else 0)  # ... motion's
         self.tokenizer = nn.Linear(self.n_features, d, bias=False)  # modality-specific linears, block-structured
         self.type_emb = nn.Embedding(N_TYPES, d)  # their biases; for query types the learned query vector
         self.time_emb = nn.Embedding(sum(sizes), d)
@@ -210,6 +240,7 @@ class MultiTransmotion(nn.Module):
         self.traj_head = nn.Linear(d, 2 * cfg.k_modes)
         self.score_head = nn.Linear(d, cfg.k_modes)
         self.pose_head = nn.Linear(d, 3 * max(cfg.pose_query_knots, 1))
+        self.motion_gain = nn.Parameter(torch.zeros(cfg.pose_query_knots)) if cfg.pose_retrieval else None
         self._layouts: dict[tuple, tuple[Tensor, Tensor, Tensor]] = {}  # (type, time, joint) per frame setting
         self.apply(self._init)
 
@@ -294,6 +325,11 @@ class MultiTransmotion(nn.Module):
         # displacement representation, the current posture in the root-relative one)
         q_feat = b.x["pose3d"][:, :, -1:] if knots and "pose3d" in b.x else None
         pose_x, pose_ok, n_po = b.x.get("pose3d"), valid.get("pose3d"), b.pose_obs_frames
+        motion = None
+        if cfg.pose_retrieval and q_feat is not None and pose_ok is not None:
+            motion = self.retrieval(pose_x, pose_ok, b)  # (B, A, J, knots, 3)
+            gap = q_feat.new_zeros(*q_feat.shape[:-1], self.n_history - N_FEATURES + 2)  # 2D-pose and history columns
+            q_feat = torch.cat([q_feat, gap, motion.flatten(-2)[:, :, None]], -1)  # (B, A, 1, J, f - 13)
         if cfg.pose_history_knots and pose_x is not None and pose_ok is not None:
             pose_x, pose_ok = self.pose_history(pose_x, pose_ok, b.fps)  # one token per joint: (B, A, 1, J, f), (B, A, 1, J)
             n_po = 1
@@ -321,6 +357,8 @@ class MultiTransmotion(nn.Module):
             else:
                 lo, hi = FEATURE_SLICES[POSE3D_OBS if typ == POSE3D_QUERY else typ]
                 if typ == POSE3D_OBS and n_po != b.pose_obs_frames:  # history tokens: 3D pose columns onwards
+                    hi = self.n_history
+                elif typ == POSE3D_QUERY and motion is not None:  # ... and the retrieved motion after them
                     hi = self.n_features
                 feats.append(F.pad(x[scene, agent].reshape(R, n, hi - lo), (lo, self.n_features - hi)))
             if typ == TRAJ_QUERY:
@@ -330,7 +368,8 @@ class MultiTransmotion(nn.Module):
             else:
                 oks.append(ok[scene, agent].reshape(R, n))
         typ_l, time_l, joint_l = self._layout(tuple(kept), b, n_po, n_pq, dev)
-        return AgentTokens(typ_l, time_l, joint_l, start, torch.cat(feats, 1), torch.cat(oks, 1))
+        return AgentTokens(typ_l, time_l, joint_l, start, torch.cat(feats, 1), torch.cat(oks, 1),
+                           motion[:, 0] if motion is not None else None)
 
     def _layout(self, kept: tuple[int, ...], b: Batch, n_po: int, n_pq: int,
                 dev: torch.device) -> tuple[Tensor, Tensor, Tensor]:
@@ -362,6 +401,15 @@ class MultiTransmotion(nn.Module):
                 self._layouts.clear()
             self._layouts[key] = (typ.to(dev), time.to(dev), joint.to(dev))
         return self._layouts[key]
+
+    def retrieval(self, x: Tensor, ok: Tensor, b: Batch) -> Tensor:
+        """``model.pose_retrieval``: each agent's retrieved motion (:func:`retrieved_motion`, over its last
+        :data:`RETRIEVAL_SECONDS`) at the query knots, (B, A, J, knots, 3). A missing joint counts as its last
+        position, as in :meth:`pose_history`."""
+        filled = torch.where(ok[..., None], x, x[:, :, -1:])
+        n_match = max(1, round(RETRIEVAL_SECONDS * b.fps))
+        motion = retrieved_motion(filled, n_match, b.pose_pred_frames)  # (B, A, J, Tpp, 3)
+        return motion[:, :, :, knot_frames(b.pose_pred_frames, self.cfg.pose_query_knots).to(x.device)]
 
     def pose_history(self, x: Tensor, ok: Tensor, fps: float) -> tuple[Tensor, Tensor]:
         """One token per joint from the observed 3D pose x (B, A, Tpo, J, 3), ok (B, A, Tpo, J): features
@@ -470,6 +518,8 @@ class MultiTransmotion(nn.Module):
         if knots:  # per joint: offsets at the knots -> every predicted frame, plus the last observed pose
             coef = ego.h.new_zeros(B, J, knots, 3)
             coef[ego.scene[q], k_idx] = self.pose_head(h).view(-1, knots, 3)
+            if tok.motion is not None:  # the retrieved motion, as far as the training trusts it
+                coef = coef + self.motion_gain[:, None] * tok.motion
             last = b.x["pose3d"][:, 0, -1] if "pose3d" in b.x else ego.h.new_zeros(B, J, 3)  # zeros where absent
             return torch.einsum("tk,bjkc->btjc", knot_weights(Tpp, knots).to(ego.h), coef) + last[:, None]
         pose = ego.h.new_zeros(B, Tpp * J, 3)

@@ -148,6 +148,43 @@ def test_pose_query_knots_anchor_at_the_last_observed_pose(pose_mode: str) -> No
     assert torch.allclose(out["pose"], last[:, None].expand_as(out["pose"]))  # zero offsets = zero velocity
 
 
+def test_pose_retrieval_finds_the_motion_that_followed_the_matching_past() -> None:
+    """pose_retrieval: on a periodic motion the past segment that matches the last frames is followed by the
+    future, and the model carries that motion on its pose queries and adds it with a gain trained from 0."""
+    import torch
+
+    from mtm.data import prepare
+    from mtm.losses import compute_loss
+    from mtm.model import MultiTransmotion, knot_frames, retrieved_motion
+    from mtm.synthetic import FakeWindowSet
+
+    t = torch.arange(60.0)
+    circle = torch.stack([torch.sin(2 * torch.pi * t / 12), torch.cos(2 * torch.pi * t / 12), 0 * t], -1)  # period 12
+    x = circle[None, None, :50, None].expand(1, 1, 50, 2, 3)  # (B, A, Tpo, J, 3): two joints on the circle
+    got = retrieved_motion(x, n_match=6, n_future=10, tau=1e-3)  # (1, 1, 2, 10, 3)
+    truth = circle[50:60] - circle[49]  # frames 8, 20 and 32 begin the segments that match frames 44-49
+    assert torch.allclose(got[0, 0, 0], truth, atol=1e-4)
+    assert torch.equal(retrieved_motion(x, 30, 30), torch.zeros(1, 1, 2, 30, 3))  # no earlier segment fits
+    assert knot_frames(25, 25).tolist() == list(range(25)) and knot_frames(25, 5).tolist() == [4, 9, 14, 19, 24]
+
+    with pytest.raises(Exception, match="pose_query_knots"):
+        Config.from_dict({"model": {"pose_retrieval": True}})
+    cfg = Config.from_dict({"model": {"d_model": 16, "n_heads": 2, "d_ff": 32, "cmt_layers": 1, "social_layers": 1,
+                                      "k_modes": 1, "modalities": ["traj", "pose3d"], "pose_query_knots": 8,
+                                      "pose_history_knots": 5, "pose_retrieval": True, "pose_obs_seconds": 0.0,
+                                      "pose_pred_seconds": 0.0},
+                            "train": {"neighbours": 0, "pose_mode": "root_relative", "w_traj": 0.0, "w_score": 0.0}})
+    b = prepare(FakeWindowSet(n=2, agents=1, obs=30, pred=8, fps=25.0, modalities=("traj", "pose3d")).batch([0, 1]),
+                cfg)
+    model = MultiTransmotion(cfg.model, cfg.mask)
+    tokens = model.agent_tokens(b, *model.token_validity(b), model.agent_rows(b))
+    assert tokens.feat.shape[-1] == 18 + 3 * 5 + 3 * 8 and tokens.motion.shape == (2, 39, 8, 3)
+    assert bool(tokens.motion.abs().sum() > 0)
+    loss, _ = compute_loss(model(b), b, cfg.train)
+    loss.backward()
+    assert bool(model.motion_gain.grad.abs().sum() > 0)
+
+
 def test_pose_history_tokens_carry_the_long_observation() -> None:
     """pose_history_knots: one 3D-pose token per joint, whose offsets are the joint's motion at quadratically spaced
     times back (a joint moving at constant velocity gives offsets -v x time back), and whose output depends on frames
