@@ -173,6 +173,7 @@ def test_pose_retrieval_finds_the_motion_that_followed_the_matching_past() -> No
                                       "k_modes": 1, "modalities": ["traj", "pose3d"], "pose_query_knots": 8,
                                       "pose_history_knots": 5, "pose_retrieval": True, "pose_obs_seconds": 0.0,
                                       "pose_pred_seconds": 0.0},
+                            "mask": {"enabled": False},  # a pre-training mask could drop the ego's pose
                             "train": {"neighbours": 0, "pose_mode": "root_relative", "w_traj": 0.0, "w_score": 0.0}})
     b = prepare(FakeWindowSet(n=2, agents=1, obs=30, pred=8, fps=25.0, modalities=("traj", "pose3d")).batch([0, 1]),
                 cfg)
