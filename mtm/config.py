@@ -127,7 +127,7 @@ class ModelConfig:
     pose_history_rates: bool = False  # history offsets divided by their time back (mean velocities, m/s)
     # with pose_query_knots: each joint's query also carries the motion that followed the past 0.4 s segments most
     # like the last 0.4 s (a softmax over their distances, as HRI's motion attention but without learned keys), and
-    # the head adds that motion with a learned gain per knot (from 0): a periodic motion's next step from its last
+    # the head adds that motion with a learned gain per knot (from 0): what a repeating motion did after its last cycle
     pose_retrieval: bool = False
 
     def resolved(self) -> ModelConfig:

@@ -14,7 +14,9 @@ Reads top to bottom (``MultiTransmotion.forward`` calls one method per step):
      its last layer computes only the ego's tokens;
   5. ``heads``: K trajectory modes + mode scores from the ego's trajectory queries; 3D pose from its pose queries
      (one per future frame and joint, as the paper; or, with ``model.pose_query_knots``, one per joint giving
-     that joint's offsets from its last observed position at a few knots over the horizon).
+     that joint's offsets from its last observed position at a few knots over the horizon; with
+     ``model.pose_retrieval`` these queries also carry, and the head adds, the motion that followed the past
+     segments most like the present one).
 
 Shapes: B scenes, A agent slots, R real agents (rows), L token slots per agent, To/Tp observed/predicted trajectory
 frames, Tpo/Tpp observed/predicted pose frames, J joints, d hidden size, H heads, K modes.
