@@ -113,6 +113,7 @@ def retrieved_motion(x: Tensor, n_match: int, n_future: int, tau: float = 0.25) 
     return torch.einsum("bas,bastjc->bajtc", w, after)
 
 
+@functools.lru_cache(maxsize=32)
 def knot_frames(n_frames: int, knots: int) -> Tensor:
     """(knots,) the predicted frame (0-based) each knot falls on or just after: knot k (1-based) at k / knots."""
     return torch.ceil(torch.arange(1, knots + 1, dtype=torch.float64) * n_frames / knots).long() - 1

@@ -266,7 +266,7 @@ def _convert_sequences(plan: ConversionPlan, stage: Path, opts: ConvertOptions) 
     job = Job(plan.target_fps, opts.max_gap, plan.settings, opts.stride, str(stage), plan.dataset, opts.fmt,
               opts.max_rows_per_shard)
     with progress_bar(len(plan.refs), f"converting {plan.dataset}", opts.progress, unit="seq") as bar:
-        for chunk in converted(plan.conv, plan.dataset, plan.raw, plan.options, plan.refs, job, opts.workers,
+        for chunk in converted(plan.conv, plan.raw, plan.options, plan.refs, job, opts.workers,
                                bar.update):
             collected.add(chunk)
     if not collected.shards:

@@ -178,11 +178,11 @@ def convert_chunk(conv: Converter, refs: list[SequenceRef], job: Job, chunk: int
     return Converted(split, parts, sequences, agents, frames, windows, scenes, left_out, tuple(rates), len(refs))
 
 
-def converted(conv: Converter, dataset: str, raw: Path, options: dict[str, Any], refs: list[SequenceRef],
-              job: Job, workers: int, progress: Callable[[int], None] | None = None) -> Iterator[Converted]:
+def converted(conv: Converter, raw: Path, options: dict[str, Any], refs: list[SequenceRef], job: Job,
+              workers: int, progress: Callable[[int], None] | None = None) -> Iterator[Converted]:
     """The chunks of ``refs`` (:func:`chunks`), converted, in order: here with one worker, else in a pool of
-    ``workers`` processes (each builds its own converter from ``dataset``, ``raw`` and ``options``, and writes its
-    chunks' track parts itself). ``progress`` is told how many sequences are done, batch by batch here and chunk
+    ``workers`` processes (each builds its own converter from ``job.dataset``, ``raw`` and ``options``, and writes
+    its chunks' track parts itself). ``progress`` is told how many sequences are done, batch by batch here and chunk
     by chunk from a pool."""
     work = list(enumerate(chunks(refs)))
     if workers <= 1 or len(work) == 1:
@@ -191,8 +191,8 @@ def converted(conv: Converter, dataset: str, raw: Path, options: dict[str, Any],
         return
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
     if ctx.get_start_method() == "fork":
-        pa.array(np.zeros(1))  # pyarrow imports pandas on its first use (0.4 s): once here, not in every worker
-    with ctx.Pool(min(workers, len(work)), _init_worker, (dataset, str(raw), options, job)) as pool:
+        pa.array(np.zeros(1))  # pyarrow imports pandas on its first numpy conversion (0.4 s): here, not per worker
+    with ctx.Pool(min(workers, len(work)), _init_worker, (str(raw), options, job)) as pool:
         for result, error in pool.imap(_convert_in_worker, work, chunksize=1):
             if error is not None:
                 raise UnihumotionError(error)
@@ -204,9 +204,9 @@ def converted(conv: Converter, dataset: str, raw: Path, options: dict[str, Any],
 _WORKER: dict[str, Any] = {}  # this worker process's converter and job
 
 
-def _init_worker(dataset: str, raw: str, options: dict[str, Any], job: Job) -> None:
+def _init_worker(raw: str, options: dict[str, Any], job: Job) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the main process handles Ctrl-C and ends the pool
-    _WORKER.update(conv=get_converter(dataset)(raw, **options), job=job)
+    _WORKER.update(conv=get_converter(job.dataset)(raw, **options), job=job)
 
 
 def _convert_in_worker(work: tuple[int, list[SequenceRef]]) -> tuple[Converted | None, str | None]:
