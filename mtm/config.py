@@ -105,6 +105,10 @@ class ModelConfig:
     k_modes: int = 1  # paper: 20; one deterministic mode scores best top-1 at this scale
     modalities: list[str] = field(default_factory=lambda: list(MODALITIES))  # inputs the model accepts
     predict_pose: bool = True  # deterministic 3D pose head for the ego
+    # false: a pose-only model, with no trajectory token at all (observed or queried), whose trajectory output is the
+    # ego's constant-velocity extrapolation: for local (root-relative) data, whose trajectory is zero, where the
+    # trajectory tokens would be most of the sequence and carry nothing
+    predict_traj: bool = True
     num_joints: int = 0  # 0 = the schema's joint count
     max_fps: int = 0  # 0 = the schema's max_fps (the time grid is at this rate)
     max_obs_seconds: float = 4.0  # sizes of the bi-directional time tables
@@ -234,6 +238,10 @@ class Config:
             (m.pose_query_knots >= 0, "model.pose_query_knots must be >= 0"),
             (m.pose_history_knots >= 0, "model.pose_history_knots must be >= 0"),
             (not m.pose_retrieval or m.pose_query_knots > 0, "model.pose_retrieval needs model.pose_query_knots > 0"),
+            (m.predict_traj or (m.predict_pose and "pose3d" in m.modalities),
+             "model.predict_traj = false needs model.predict_pose and pose3d in model.modalities"),
+            (m.predict_traj or t.w_traj == t.w_score == 0,
+             "model.predict_traj = false leaves nothing for train.w_traj and w_score: set both to 0"),
             (m.pixel_scale > 0, "model.pixel_scale must be > 0"),
             (0.0 <= m.dropout < 1.0, "model.dropout must be in [0, 1)"),
             (set(m.modalities) <= set(MODALITIES) and "traj" in m.modalities,

@@ -64,6 +64,8 @@ class Batch:
 
 def _take(a: np.ndarray, sel: np.ndarray) -> np.ndarray:
     """Gather agent slots sel (W, A') from a (W, A, ...); -1 gives NaN / False."""
+    if sel.shape[1] == a.shape[1] and bool((sel == np.arange(sel.shape[1])).all()):
+        return a  # every slot kept in place (one agent per window, or no neighbour dropped)
     idx = np.maximum(sel, 0).reshape(sel.shape + (1,) * (a.ndim - 2))
     out = np.take_along_axis(a, idx, 1)
     pad = (sel < 0).reshape(idx.shape)

@@ -319,7 +319,7 @@ def shipped_recipes() -> list[str]:
 # config fields added after results were recorded: left out of the keys while at their default, so a new option
 # does not orphan the results made without it
 LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rates"): False, ("train", "mirror"): False,
-                ("model", "pose_retrieval"): False}
+                ("model", "pose_retrieval"): False, ("model", "predict_traj"): True}
 
 
 def _key(spec: dict[str, Any]) -> str:

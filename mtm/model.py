@@ -105,12 +105,15 @@ def retrieved_motion(x: Tensor, n_match: int, n_future: int, tau: float = 0.25) 
     S = Tpo - n_match - n_future + 1  # candidate segments
     if S < 1:
         return x.new_zeros(B, A, J, n_future, 3)
-    ar = functools.partial(torch.arange, device=x.device)
-    segments = x[:, :, ar(S)[:, None] + ar(n_match)]  # (B, A, S, n_match, J, 3)
-    dist = (segments - x[:, :, None, -n_match:]).square().sum(-1).mean((-1, -2))  # (B, A, S)
-    w = torch.softmax(-dist / (tau * dist.mean(-1, keepdim=True) + 1e-12), -1)
-    after = x[:, :, ar(S)[:, None] + n_match + ar(n_future)] - x[:, :, ar(S) + n_match - 1, None]  # (B, A, S, T, J, 3)
-    return torch.einsum("bas,bastjc->bajtc", w, after)
+    xf = x.flatten(-2)  # (B, A, Tpo, J * 3); loops over the few segments on contiguous slices beat gathers 6 x
+    now = xf[:, :, -n_match:]
+    dist = torch.stack([(xf[:, :, s:s + n_match] - now).square().sum((-1, -2)) for s in range(S)], -1) / (n_match * J)
+    w = torch.softmax(-dist / (tau * dist.mean(-1, keepdim=True) + 1e-12), -1)  # (B, A, S)
+    # sum_s w_s (x[s + n_match + t] - x[s + n_match - 1]); the weights sum to 1
+    motion = -(w[..., None] * xf[:, :, n_match - 1:n_match - 1 + S]).sum(2, keepdim=True)  # (B, A, 1, J * 3)
+    for s in range(S):
+        motion = motion + w[:, :, s, None, None] * xf[:, :, s + n_match:s + n_match + n_future]
+    return motion.view(B, A, n_future, J, 3).transpose(2, 3)  # (B, A, J, n_future, 3)
 
 
 @functools.lru_cache(maxsize=32)
@@ -348,6 +351,8 @@ class MultiTransmotion(nn.Module):
         kept, start, feats, oks = [], {}, [], []
         for typ, frames, x, ok in segments:
             observed = typ in (BOX3D, BOX2D, POSE3D_OBS, POSE2D_OBS)
+            if typ in (TRAJ_OBS, TRAJ_QUERY) and not cfg.predict_traj:
+                continue
             if frames == 0 or (observed and (x is None or ok is None or not bool(ok.any()))):
                 continue
             if typ == POSE3D_QUERY and not bool(pose_q.any()):
@@ -501,6 +506,9 @@ class MultiTransmotion(nn.Module):
 
     def _trajectory(self, b: Batch, tok: AgentTokens, ego: EgoTokens) -> dict[str, Tensor]:
         cfg, B, Tp = self.cfg, b.size, b.pred_frames
+        if not cfg.predict_traj:  # a pose-only model: every mode is the constant-velocity extrapolation
+            traj = constant_velocity(b)[:, :, None, :].expand(B, Tp, cfg.k_modes, 2)
+            return {"traj": traj, "scores": traj.new_zeros(B, cfg.k_modes)}
         q = tok.typ[ego.layout] == TRAJ_QUERY
         step = ego.layout[q] - tok.start.get(TRAJ_QUERY, 0)
         traj_h = ego.h.new_zeros(B, Tp, ego.h.shape[-1])

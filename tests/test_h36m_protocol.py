@@ -165,6 +165,15 @@ def test_pose_retrieval_finds_the_motion_that_followed_the_matching_past() -> No
     truth = circle[50:60] - circle[49]  # frames 8, 20 and 32 begin the segments that match frames 44-49
     assert torch.allclose(got[0, 0, 0], truth, atol=1e-4)
     assert torch.equal(retrieved_motion(x, 30, 30), torch.zeros(1, 1, 2, 30, 3))  # no earlier segment fits
+    # on a random walk, the definition written out: every segment gathered, weighted, its continuation averaged
+    walk = torch.randn(3, 2, 40, 4, 3, generator=torch.Generator().manual_seed(0)).cumsum(2)
+    S = 40 - 8 - 12 + 1
+    seg = torch.stack([walk[:, :, s:s + 8] for s in range(S)], 2)  # (B, A, S, 8, J, 3)
+    dist = (seg - walk[:, :, None, -8:]).square().sum(-1).mean((-1, -2))
+    w = torch.softmax(-dist / (0.25 * dist.mean(-1, keepdim=True)), -1)
+    after = torch.stack([walk[:, :, s + 8:s + 20] - walk[:, :, s + 7, None] for s in range(S)], 2)  # (B, A, S, T, J, 3)
+    want = (w[..., None, None, None] * after).sum(2).transpose(2, 3)
+    assert torch.allclose(retrieved_motion(walk, 8, 12), want, atol=1e-5)
     assert knot_frames(25, 25).tolist() == list(range(25)) and knot_frames(25, 5).tolist() == [4, 9, 14, 19, 24]
 
     with pytest.raises(Exception, match="pose_query_knots"):
@@ -184,6 +193,39 @@ def test_pose_retrieval_finds_the_motion_that_followed_the_matching_past() -> No
     loss, _ = compute_loss(model(b), b, cfg.train)
     loss.backward()
     assert bool(model.motion_gain.grad.abs().sum() > 0)
+
+
+def test_a_pose_only_model_has_no_trajectory_tokens() -> None:
+    """model.predict_traj = false: the sequence holds only pose tokens (the zero trajectory of local data would be
+    most of it), the trajectory output is constant velocity, and the pose is predicted and trained as before."""
+    import torch
+
+    from mtm.baselines import constant_velocity
+    from mtm.data import prepare
+    from mtm.losses import compute_loss
+    from mtm.model import POSE3D_OBS, POSE3D_QUERY, MultiTransmotion
+    from mtm.synthetic import FakeWindowSet
+
+    model_cfg = {"d_model": 16, "n_heads": 2, "d_ff": 32, "cmt_layers": 1, "social_layers": 1, "k_modes": 2,
+                 "modalities": ["traj", "pose3d"], "pose_query_knots": 5, "pose_history_knots": 4,
+                 "pose_obs_seconds": 0.0, "pose_pred_seconds": 0.0, "predict_traj": False}
+    train_cfg = {"neighbours": 0, "pose_mode": "root_relative", "w_traj": 0.0, "w_score": 0.0}
+    cfg = Config.from_dict({"model": model_cfg, "mask": {"enabled": False}, "train": train_cfg})
+    b = prepare(FakeWindowSet(n=3, agents=1, obs=20, pred=10, fps=25.0, modalities=("traj", "pose3d")).batch([0, 1, 2]),
+                cfg)
+    model = MultiTransmotion(cfg.model, cfg.mask)
+    tokens = model.agent_tokens(b, *model.token_validity(b), model.agent_rows(b))
+    assert sorted(set(tokens.typ.tolist())) == [POSE3D_OBS, POSE3D_QUERY] and tokens.typ.numel() == 2 * 39
+    out = model(b)
+    assert torch.equal(out["traj"], constant_velocity(b)[:, :, None].expand(3, 10, 2, 2))
+    assert out["pose"].shape == (3, 10, 39, 3)
+    loss, parts = compute_loss(out, b, cfg.train)
+    loss.backward()
+    assert parts["mpjpe"] > 0 and bool(model.pose_head.weight.grad.abs().sum() > 0)
+    with pytest.raises(Exception, match="w_traj"):
+        Config.from_dict({"model": model_cfg, "train": {**train_cfg, "w_traj": 1.0}})
+    with pytest.raises(Exception, match="predict_pose"):
+        Config.from_dict({"model": {**model_cfg, "predict_pose": False}, "train": train_cfg})
 
 
 def test_pose_history_tokens_carry_the_long_observation() -> None:
