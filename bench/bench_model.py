@@ -3,7 +3,9 @@
 
 Shapes: batch 32, ego + 7 neighbours, 10 observed / 20 predicted trajectory frames at 5 fps, 39 joints with pose
 tokens over 10 observed + 5 predicted frames; the paper's model size (the ``pretrain-paper`` config: d 128,
-4 heads, 6 + 4 layers, FFN 512, K 20, dropout 0.1), not the CPU-scale defaults.
+4 heads, 6 + 4 layers, FFN 512, K 20, dropout 0.1), not the CPU-scale defaults. The two Human3.6M cases are the
+shipped ``h36m`` config (``--quick`` leaves it as is) at its shapes: batch 32, one person, 50 observed and 25
+predicted frames at 25 fps; with and without the tokens of the trajectory, which is zero in ``--local`` data.
 
 Every case runs in its own process (so its peak memory is its own), ``--reps`` times, the cases taking turns, so
 that a change in the machine's load falls on all of them; a case's figure is the median over repetitions of each
@@ -39,6 +41,9 @@ CASES = {  # key: (name, settings)
                dict(mods="all", drop=False, train=True)),
     "traj": ("trajectory only, training step", dict(mods="traj", drop=True, train=True)),
     "infer": ("trajectory only, inference, one scene, 1 thread", dict(mods="traj", drop=True, train=False)),
+    "h36m": ("Human3.6M pose only (h36m.toml), training step", dict(mods="h36m", train=True)),
+    "h36m-traj": ("the same with the zero trajectory's tokens (predict_traj = true), training step",
+                  dict(mods="h36m-traj", train=True)),
     "public-traj": ("public code: trajectory only, training step", dict(mods="traj", train=True, public=True)),
     "public-infer": ("public code: trajectory only, inference, one scene, 1 thread",
                      dict(mods="traj", train=False, public=True)),
@@ -89,6 +94,13 @@ def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batc
 
     torch.set_num_threads(1 if not train else threads)
     torch.manual_seed(0)
+    if mods.startswith("h36m"):  # the shipped Human3.6M config at its shapes: 50 + 25 frames at 25 fps, one person
+        cfg = load_config("h36m")
+        cfg.model.predict_traj = mods == "h36m-traj"
+        b = prepare(FakeWindowSet(n=32, agents=1, obs=50, pred=25, fps=25.0, modalities=("traj", "pose3d"))
+                    .batch(range(32)), cfg)
+        return time_steps(MultiTransmotion(cfg.model, cfg.mask), lambda m: compute_loss(m(b), b, cfg.train)[0],
+                          None, cfg, train, steps, 32)
     cfg = load_config("pretrain-paper")  # the paper's size (the shapes the public code runs at), not the CPU defaults
     cfg.train.neighbours = 7
     cfg.model.pose_obs_seconds, cfg.model.pose_pred_seconds = 2.0, 1.0
@@ -129,6 +141,13 @@ def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batc
 
         def infer() -> Any:
             return model(b)
+    return time_steps(model, lambda m: forward_loss(), lambda m: infer(), cfg, train, steps, batch)
+
+
+def time_steps(model: Any, forward_loss: Any, infer: Any, cfg: Any, train: bool, steps: int, batch: int) -> dict:
+    """Median wall and CPU time of ``steps`` training steps (or 30 or more inferences) after one warm-up."""
+    import torch
+
     opt = torch.optim.Adam(model.parameters(), lr=cfg.train.lr)
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
@@ -136,7 +155,7 @@ def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batc
         t, c = time.perf_counter(), time.process_time()
         if train:
             model.train()
-            loss = forward_loss()
+            loss = forward_loss(model)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
@@ -144,7 +163,7 @@ def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batc
         else:
             model.eval()
             with torch.no_grad():
-                infer()
+                infer(model)
         return time.perf_counter() - t, time.process_time() - c
 
     step()  # warm-up
@@ -211,6 +230,7 @@ def main() -> None:
     ratio("padded", "all", "token dropping speed-up over zero-padded tokens")
     ratio("public-traj", "traj", "trajectory-only training, samples/s against the public code")
     ratio("public-infer", "infer", "one-scene inference, speed-up over the public code")
+    ratio("h36m-traj", "h36m", "Human3.6M training without the zero trajectory's tokens")
     print(json.dumps(runs), file=sys.stderr)
 
 
