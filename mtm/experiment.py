@@ -669,10 +669,10 @@ class Runner:
         return res
 
     def run(self) -> list[dict[str, Any]]:
-        """Every run of the plan, skipping those whose result.json matches; returns the results."""
-        from .outputs import write_text_atomic
-
-        p, results = self.plan, []
+        """Every run of the plan, skipping those whose result.json matches; returns the results in plan order.
+        Several processes can share one OUT: a run whose training another one holds is put off until the others
+        are done, then waited for (its result is then usually there)."""
+        p = self.plan
         for run in p.runs:  # refuse a result of another spec before anything runs (nothing is overwritten)
             path = inside(self.out, run.name) / "result.json"
             old = _read_json(path)
@@ -680,30 +680,54 @@ class Runner:
                 raise ConfigError("made by another recipe, budget or data than this run's (spec_key "
                                   f"{old.get('spec_key')!r}, now {run.key!r}); use another --out, or move the "
                                   "run folder away to run it again", path)
-        for i, run in enumerate(p.runs):
-            path = inside(self.out, run.name) / "result.json"
-            old = _read_json(path)
-            head = f"[{i + 1}/{len(p.runs)}] {run.name}"
-            if old is not None:
-                self.log(f"{head}: done before, kept")
-                results.append(old)
-                continue
-            self.log(f"{head}:")
-            done = self.train(run.unit) if run.unit else None
-            res = self.evaluate(run)
-            pre = self.done.get(run.unit.init.key) if run.unit and run.unit.init else None
-            obj = {**res, "experiment": p.recipe.name, "task": run.task, "variant": run.variant.name,
-                   "model": run.variant.model, "n": run.n, "seed": run.seed,
-                   "steps": done["steps"] if done else 0, "minutes": done["minutes"] if done else 0.0,
-                   "pretrain": {"name": run.unit.init.label.removeprefix("pretrain-"), "key": pre["key"],
-                                "steps": pre["steps"], "minutes": pre["minutes"]} if pre and run.unit else None,
-                   "test_split": run.eval["split"], "quick": p.quick, "spec_key": run.key, "spec": run.spec,
-                   "recipe": {"name": p.recipe.name, "file": _portable(p.recipe.where), "budget_minutes": p.minutes,
-                              "default_minutes": p.default_minutes, "tables": p.recipe.raw}}
-            write_text_atomic(path, dumps(obj) + "\n")
-            self.log(f"{head}: " + _summary_line(obj, p.recipe.task[run.task].metrics))
-            results.append(obj)
-        return results
+        results: dict[int, dict[str, Any]] = {}
+        todo = list(enumerate(p.runs))
+        for first in (True, False):  # first pass: put off the runs whose training another process holds
+            later = []
+            for i, run in todo:
+                head = f"[{i + 1}/{len(p.runs)}] {run.name}"
+                old = _read_json(inside(self.out, run.name) / "result.json")
+                if old is not None:
+                    self.log(f"{head}: done before, kept")
+                    results[i] = old
+                elif first and self._held_elsewhere(run.unit):
+                    self.log(f"{head}: put off (another process is training {run.unit.folder})")
+                    later.append((i, run))
+                else:
+                    results[i] = self._run_one(run, head)
+            todo = later
+        return [results[i] for i in sorted(results)]
+
+    def _held_elsewhere(self, u: Unit | None) -> bool:
+        """Whether another ``mtm experiment`` on this OUT holds the training of ``u`` or of its pre-training."""
+        from unihumotion.locking import held_elsewhere
+
+        while u is not None:
+            if u.key not in self.done and held_elsewhere(inside(self.out / "train", u.folder)):
+                return True
+            u = u.init
+        return False
+
+    def _run_one(self, run: Run, head: str) -> dict[str, Any]:
+        """Train (unless done) and score ``run``, and write its result.json."""
+        from .outputs import write_text_atomic
+
+        p = self.plan
+        self.log(f"{head}:")
+        done = self.train(run.unit) if run.unit else None
+        res = self.evaluate(run)
+        pre = self.done.get(run.unit.init.key) if run.unit and run.unit.init else None
+        obj = {**res, "experiment": p.recipe.name, "task": run.task, "variant": run.variant.name,
+               "model": run.variant.model, "n": run.n, "seed": run.seed,
+               "steps": done["steps"] if done else 0, "minutes": done["minutes"] if done else 0.0,
+               "pretrain": {"name": run.unit.init.label.removeprefix("pretrain-"), "key": pre["key"],
+                            "steps": pre["steps"], "minutes": pre["minutes"]} if pre and run.unit else None,
+               "test_split": run.eval["split"], "quick": p.quick, "spec_key": run.key, "spec": run.spec,
+               "recipe": {"name": p.recipe.name, "file": _portable(p.recipe.where), "budget_minutes": p.minutes,
+                          "default_minutes": p.default_minutes, "tables": p.recipe.raw}}
+        write_text_atomic(inside(self.out, run.name) / "result.json", dumps(obj) + "\n")
+        self.log(f"{head}: " + _summary_line(obj, p.recipe.task[run.task].metrics))
+        return obj
 
 
 def _portable(where: str) -> str:

@@ -121,6 +121,50 @@ def test_a_killed_training_resumes_from_its_last_checkpoint(quick_data: Path, tm
     assert Runner(p, ds, tmp_path, log=again.append).train(u) == done and not again  # done: reused as it is
 
 
+HOLD = """
+import pathlib, sys, time
+from unihumotion.locking import lock_output
+with lock_output(sys.argv[1]):
+    print("held", flush=True)
+    while not pathlib.Path(sys.argv[2]).exists():
+        time.sleep(0.02)
+"""
+
+
+def test_two_runners_on_one_out_share_the_work(quick_data: Path, tmp_path: Path) -> None:
+    """A run whose training another process holds is put off; the runner trains the next one, then comes back."""
+    import subprocess
+    import sys
+
+    from unihumotion.locking import held_elsewhere, lock_output
+
+    ds = open_data(quick_data)
+    p = plan(load_recipe("h36m"), quick=True, seeds=2, fingerprint=lambda names: data_fingerprint(ds, names))
+    s0, s1 = (next(r.unit for r in p.runs if r.seed == s and r.unit) for s in (0, 1))
+    folder, release = tmp_path / "train" / s0.folder, tmp_path / "release"
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(folder), str(release)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "held\n" and held_elsewhere(folder)
+        lines: list[str] = []
+
+        def log(line: str) -> None:
+            lines.append(line)
+            if "put off" in line:
+                release.touch()  # the other process lets go; this one comes back to the run at the end
+
+        results = Runner(p, ds, tmp_path, log=log).run()
+    finally:
+        release.touch()
+        holder.wait(timeout=30)
+    trained = [line.split()[1] for line in lines if line.strip().startswith("training mtm-")]
+    assert trained == [s1.folder, s0.folder], lines  # s0 put off, s1 first
+    assert any("put off (another process is training" in line for line in lines)
+    assert [r["seed"] for r in results] == [r.seed for r in p.runs] and len(results) == len(p.runs)
+    assert not held_elsewhere(folder)
+    with lock_output(folder):
+        assert not held_elsewhere(folder)  # this process's own lock is not another's
+
+
 def test_a_changed_recipe_is_refused_and_its_results_are_kept(quick_data: Path, tmp_path: Path) -> None:
     recipe = tmp_path / "h36m.toml"
     text = (Path(__file__).resolve().parents[1] / "mtm" / "experiments" / "h36m.toml").read_text()

@@ -98,6 +98,24 @@ def lock_output(out: str | Path, *, shared: bool = False, timeout: float | None 
         os.close(fd)
 
 
+def held_elsewhere(out: str | Path) -> bool:
+    """Whether another process holds the lock on ``out`` now (a snapshot: it may be taken or let go right after)."""
+    path = lock_path(out)
+    if str(path) in _HELD or not path.exists():
+        return False
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return False
+    try:
+        if _try_lock(fd, fcntl.LOCK_SH):  # shared: taken unless someone holds it exclusively
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            return False
+        return True
+    finally:
+        os.close(fd)
+
+
 def _open(path: Path, shared: bool) -> int | None:
     """The lock file's descriptor (created when missing). A shared lock also works through a read-only
     descriptor, and is skipped (None) where the lock file can be neither created nor opened."""
