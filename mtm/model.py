@@ -105,7 +105,7 @@ def retrieved_motion(x: Tensor, n_match: int, n_future: int, tau: float = 0.25) 
     S = Tpo - n_match - n_future + 1  # candidate segments
     if S < 1:
         return x.new_zeros(B, A, J, n_future, 3)
-    xf = x.flatten(-2)  # (B, A, Tpo, J * 3); loops over the few segments on contiguous slices beat gathers 6 x
+    xf = x.flatten(-2)  # (B, A, Tpo, J * 3); loops over the few segments on contiguous slices: 5 x faster than gathers
     now = xf[:, :, -n_match:]
     dist = torch.stack([(xf[:, :, s:s + n_match] - now).square().sum((-1, -2)) for s in range(S)], -1) / (n_match * J)
     w = torch.softmax(-dist / (tau * dist.mean(-1, keepdim=True) + 1e-12), -1)  # (B, A, S)
