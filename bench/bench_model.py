@@ -99,8 +99,9 @@ def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batc
         cfg.model.predict_traj = mods == "h36m-traj"
         b = prepare(FakeWindowSet(n=32, agents=1, obs=50, pred=25, fps=25.0, modalities=("traj", "pose3d"))
                     .batch(range(32)), cfg)
-        return time_steps(MultiTransmotion(cfg.model, cfg.mask), lambda m: compute_loss(m(b), b, cfg.train)[0],
-                          None, cfg, train, steps, 32)
+        model = MultiTransmotion(cfg.model, cfg.mask)
+        return time_steps(model, lambda: compute_loss(model(b), b, cfg.train)[0], lambda: model(b), cfg, train,
+                          steps, 32)
     cfg = load_config("pretrain-paper")  # the paper's size (the shapes the public code runs at), not the CPU defaults
     cfg.train.neighbours = 7
     cfg.model.pose_obs_seconds, cfg.model.pose_pred_seconds = 2.0, 1.0
@@ -141,7 +142,7 @@ def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batc
 
         def infer() -> Any:
             return model(b)
-    return time_steps(model, lambda m: forward_loss(), lambda m: infer(), cfg, train, steps, batch)
+    return time_steps(model, forward_loss, infer, cfg, train, steps, batch)
 
 
 def time_steps(model: Any, forward_loss: Any, infer: Any, cfg: Any, train: bool, steps: int, batch: int) -> dict:
@@ -155,7 +156,7 @@ def time_steps(model: Any, forward_loss: Any, infer: Any, cfg: Any, train: bool,
         t, c = time.perf_counter(), time.process_time()
         if train:
             model.train()
-            loss = forward_loss(model)
+            loss = forward_loss()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.train.grad_clip)
@@ -163,7 +164,7 @@ def time_steps(model: Any, forward_loss: Any, infer: Any, cfg: Any, train: bool,
         else:
             model.eval()
             with torch.no_grad():
-                infer(model)
+                infer()
         return time.perf_counter() - t, time.process_time() - c
 
     step()  # warm-up
