@@ -126,7 +126,12 @@ def model_from_checkpoint(ck: dict[str, Any], where: str | Path = "checkpoint",
     """The model a checkpoint's config builds, with its weights (strict: every tensor, every shape). ``build``
     makes another model from the config (as :func:`mtm.train.train`'s, e.g. the LSTM baseline's)."""
     cfg = Config.from_dict(ck["config"], where=f"{where} config")
-    model = build(cfg) if build is not None else MultiTransmotion(cfg.model, cfg.mask)
+    make = build or (lambda c: MultiTransmotion(c.model, c.mask))
+    model = make(cfg)
+    if cfg.train.members > 1:  # an ensemble checkpoint: weights members.<i>.*
+        from .ensemble import Ensemble
+
+        model = Ensemble([model] + [make(cfg) for _ in range(cfg.train.members - 1)])
     check_state(model, ck["model"], where)
     model.load_state_dict(ck["model"])
     return model, cfg

@@ -119,6 +119,11 @@ def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out
         return
     best = summary["best_val"]
     stopped = " (stopped by the time limit)" if summary.get("stopped_by_time") else ""
+    if "members" in summary:  # an ensemble: each member validated on its own
+        each = ", ".join(f"{m['step']:,} steps, best validation score {m['best_val']:.4f}" if m["best_val"] is not None
+                         else f"{m['step']:,} steps" for m in summary["members"])
+        info(f"trained {len(summary['members'])} members ({each}) in {summary['minutes']:.1f} min{stopped} -> {out}")
+        return
     score = f"best validation score {best:.4f}" if best is not None else "no validation score"
     info(f"trained {summary['step']} steps ({summary['epoch']} epochs) in {summary['minutes']:.1f} min{stopped}; "
          f"{score} -> {out}")
@@ -331,6 +336,25 @@ def experiment_cmd(name, data, out, minutes, seeds, quick, test_split, dry_run, 
                              verify=verify, dry_run=dry_run, log=click.echo if dry_run else info)
     if not dry_run:
         info(f"{len(results)} runs in {out}; tables and plots: mtm report {out}")
+
+
+@main.command("ensemble", epilog="Example: mtm ensemble runs/s0/last.pt runs/s1/last.pt -o runs/ensemble.pt")
+@click.argument("checkpoints", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", "--out", "out", required=True, type=click.Path(dir_okay=False),
+              help="the ensemble checkpoint to write")
+@quiet_option
+def ensemble_cmd(checkpoints, out, quiet) -> None:
+    """One checkpoint predicting the mean of several (the same model and data, e.g. other seeds); eval, predict
+    and plot take it as any checkpoint. train.members = N trains such an ensemble side by side."""
+    from .checkpoint import save_atomic
+    from .ensemble import combine_checkpoints
+    from .outputs import check_writable
+
+    check_writable(out)
+    ck = combine_checkpoints(checkpoints)
+    save_atomic(ck, out)
+    info(f"wrote an ensemble of {len(ck['member_steps'])} members ({', '.join(map(str, ck['member_steps']))} "
+         f"steps) -> {out}")
 
 
 @main.command("report", epilog="Example: mtm report results/experiments --out docs/experiments")

@@ -168,7 +168,9 @@ class TrainConfig:
     lr_drop_fraction: float = 0.8  # lr x lr_drop_factor after this fraction of the steps
     lr_drop_factor: float = 0.1
     grad_clip: float = 1.0
+    ema_decay: float = 0.0  # > 0: checkpoints and validation use an exponential moving average of the weights
     seed: int = 0
+    members: int = 1  # > 1: an ensemble, trained side by side in processes (seeds seed + i); see mtm.ensemble
     neighbours: int = 8
     pose_mode: str = "displacement"  # "displacement" (per-joint since last obs, as the reference) or "root_relative"
     rotate: bool = False  # random rotation about z in training
@@ -264,6 +266,10 @@ class Config:
             (not t.mirror or not {"bbox2d", "bbox3d"} & set(m.modalities),
              "train.mirror handles traj, pose3d and pose2d only: drop the bbox modalities or the mirror"),
             (t.seed >= 0, "train.seed must be >= 0"),
+            (1 <= t.members <= 64, "train.members must be in 1..64"),
+            (t.members == 1 or m.k_modes == 1, "train.members > 1 averages the members' trajectories, which needs "
+             "model.k_modes = 1"),
+            (0.0 <= t.ema_decay < 1.0, "train.ema_decay must be in [0, 1) (0 = no weight average)"),
             (min(t.w_traj, t.w_score, t.w_pose) >= 0, "train.w_traj, w_score and w_pose must be >= 0"),
             (t.val_every >= 1 and t.log_every >= 1, "train.val_every and train.log_every must be >= 1"),
             (min(t.val_batches, t.save_every, t.max_steps) >= 0, "train.val_batches, save_every and max_steps "

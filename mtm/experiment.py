@@ -319,7 +319,8 @@ def shipped_recipes() -> list[str]:
 # config fields added after results were recorded: left out of the keys while at their default, so a new option
 # does not orphan the results made without it
 LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rates"): False, ("train", "mirror"): False,
-                ("model", "pose_retrieval"): False, ("model", "predict_traj"): True}
+                ("model", "pose_retrieval"): False, ("model", "predict_traj"): True,
+                ("train", "ema_decay"): 0.0, ("train", "members"): 1}
 
 
 def _key(spec: dict[str, Any]) -> str:
@@ -618,9 +619,11 @@ class Runner:
         with lock_output(folder):
             done = _read_json(folder / "done.json")
             if done is None or done.get("key") != u.key:
-                trained, finished = _log_minutes(folder)
+                # an ensemble (train.members > 1) trains in member-<i>/ and writes its own files at the end
+                member0 = folder / "member-0" if u.cfg.train.members > 1 else folder
+                trained, finished = _log_minutes(folder if (folder / "metrics.jsonl").is_file() else member0)
                 if finished is None or not (folder / "last.pt").is_file():
-                    resume = (folder / "last.pt").is_file()
+                    resume = (folder / "last.pt").is_file() or (member0 / "last.pt").is_file()
                     left = (max(u.minutes - trained, 0.02) if resume else u.minutes) if u.minutes else 0.0
                     self.log(f"  {'resuming' if resume else 'training'} {u.folder} "
                              + (f"({left:.1f} of {u.minutes:.1f} min left)" if resume and u.minutes else

@@ -7,6 +7,7 @@ uninterrupted one exactly (checkpoint = weights, optimiser, step, epoch, positio
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import random
@@ -75,6 +76,12 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
     out = Path(out_dir)
     check_writable_folder(out)
     t = cfg.train
+    if t.members > 1:
+        from .ensemble import train_members
+
+        return train_members(data, cfg, out, init=init, resume=resume, setting=setting, datasets=datasets,
+                             max_steps=max_steps, max_minutes=max_minutes, progress=progress, stop_after=stop_after,
+                             log=log, verify=verify, build=build)
     datasets, setting = list(datasets) or t.datasets, setting or t.setting
     max_steps, max_minutes = max_steps or t.max_steps, max_minutes or t.max_minutes
     if t.weights and list(datasets) != list(t.datasets):
@@ -167,6 +174,8 @@ class _Run:
         self.rank, self.world, self.device = dist_
         t = self.t
         self.opt = torch.optim.Adam(model.parameters(), lr=t.lr)
+        # the weight average that checkpoints and validation use (train.ema_decay > 0); None without one
+        self.ema = copy.deepcopy(model).requires_grad_(False) if t.ema_decay > 0 else None
         self.plan = BatchPlan([len(s) for s in data.sources], t.batch_size, t.seed, data.weights, self.rank, self.world)
         self.total = t.epochs * len(self.plan)
         if max_steps:
@@ -185,7 +194,15 @@ class _Run:
         self.datasets_arg = list(datasets)  # as asked (empty = every dataset): what a resumed run asks again
 
     def _restore(self, ck: dict[str, Any]) -> None:
-        self.model.load_state_dict(ck["model"])
+        if self.ema is not None:  # "model" holds the average; the weights being trained are "train_model"
+            if not isinstance(ck.get("train_model"), dict):
+                raise ConfigError("train.ema_decay is set but the checkpoint has no train_model weights",
+                                  self.out / "last.pt")
+            check_state(self.model, ck["train_model"], self.out / "last.pt")
+            self.ema.load_state_dict(ck["model"])
+            self.model.load_state_dict(ck["train_model"])
+        else:
+            self.model.load_state_dict(ck["model"])
         try:
             self.opt.load_state_dict(ck["optimizer"])
             set_rng_state(ck["rng"])
@@ -198,7 +215,9 @@ class _Run:
     # ---------------------------------------------------------------- files (rank 0 only)
     def checkpoint(self, path: Path) -> None:
         if self.rank == 0:
-            save_atomic({"model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
+            weights = ({"model": self.ema.state_dict(), "train_model": self.model.state_dict()} if self.ema is not None
+                       else {"model": self.model.state_dict()})
+            save_atomic({**weights, "optimizer": self.opt.state_dict(),
                          "config": self.cfg.to_dict(), "step": self.step, "epoch": self.epoch, "pos": self.pos,
                          "best_val": self.best, "total_steps": self.total, "rng": rng_state(),
                          "world_size": self.world, **self.meta, "datasets": self.datasets_arg,
@@ -276,7 +295,19 @@ class _Run:
         loss.backward()
         gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), t.grad_clip)
         self.opt.step()
+        if self.ema is not None:
+            self._average()
         return {"lr": lr, "source": self.data.sources[si].name, **parts, "grad_norm": float(gnorm)}
+
+    @torch.no_grad()
+    def _average(self) -> None:
+        """ema <- decay * ema + (1 - decay) * weights; the decay warms up as min(decay, (1 + step) / (10 + step)),
+        so the first steps' random weights fade out quickly. Buffers are copied."""
+        d = min(self.t.ema_decay, (1 + self.step) / (10 + self.step))
+        for p_avg, p in zip(self.ema.parameters(), self.model.parameters(), strict=True):
+            p_avg.lerp_(p.detach(), 1.0 - d)
+        for b_avg, b in zip(self.ema.buffers(), self.model.buffers(), strict=True):
+            b_avg.copy_(b)
 
     def _time_up(self, t0: float, max_minutes: float) -> bool:
         """Past the time cap; under DDP every rank stops at the same step (the first rank past it decides)."""
@@ -291,7 +322,8 @@ class _Run:
         """Score the val sources (rank 0) and keep best.pt; without a val split the latest weights are best.pt."""
         if self.data.val_sources and self.rank == 0:
             t = self.t
-            res = [evaluate_source(self.model, v, self.cfg, batch_size=t.batch_size, max_batches=t.val_batches,
+            scored = self.ema if self.ema is not None else self.model
+            res = [evaluate_source(scored, v, self.cfg, batch_size=t.batch_size, max_batches=t.val_batches,
                                    device=self.device) for v in self.data.val_sources]
             score = val_score(res)
             self.logline({"step": self.step, "epoch": self.epoch, "split": t.val_split, "val_score": score,
