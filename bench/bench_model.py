@@ -41,6 +41,10 @@ CASES = {  # key: (name, settings)
                dict(mods="all", drop=False, train=True)),
     "traj": ("trajectory only, training step", dict(mods="traj", drop=True, train=True)),
     "infer": ("trajectory only, inference, one scene, 1 thread", dict(mods="traj", drop=True, train=False)),
+    "traj-egoq": ("trajectory only, training step, ego queries only (neighbour_queries = false)",
+                  dict(mods="traj", drop=True, train=True, ego_queries=True)),
+    "infer-egoq": ("trajectory only, inference, one scene, 1 thread, ego queries only",
+                   dict(mods="traj", drop=True, train=False, ego_queries=True)),
     "h36m": ("Human3.6M pose only (h36m.toml), training step", dict(mods="h36m", train=True)),
     "h36m-traj": ("the same with the zero trajectory's tokens (predict_traj = true), training step",
                   dict(mods="h36m-traj", train=True)),
@@ -83,7 +87,7 @@ def public_model(root: Path) -> tuple[Any, Any]:
 
 
 def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batch_all: int, drop: bool = True,
-             public: bool = False, public_root: str = "") -> dict:
+             public: bool = False, public_root: str = "", ego_queries: bool = False) -> dict:
     import torch
 
     from mtm.config import load_config
@@ -104,6 +108,7 @@ def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batc
                           steps, 32)
     cfg = load_config("pretrain-paper")  # the paper's size (the shapes the public code runs at), not the CPU defaults
     cfg.train.neighbours = 7
+    cfg.model.neighbour_queries = not ego_queries
     cfg.model.pose_obs_seconds, cfg.model.pose_pred_seconds = 2.0, 1.0
     if quick:
         cfg.model.cmt_layers, cfg.model.social_layers = 1, 1
@@ -232,6 +237,10 @@ def main() -> None:
     ratio("public-traj", "traj", "trajectory-only training, samples/s against the public code")
     ratio("public-infer", "infer", "one-scene inference, speed-up over the public code")
     ratio("h36m-traj", "h36m", "Human3.6M training without the zero trajectory's tokens")
+    ratio("traj", "traj-egoq", "trajectory-only training with the ego's queries alone")
+    ratio("infer", "infer-egoq", "one-scene inference with the ego's queries alone")
+    ratio("public-traj", "traj-egoq", "trajectory-only training with the ego's queries alone, against the public code")
+    ratio("public-infer", "infer-egoq", "one-scene inference with the ego's queries alone, against the public code")
     print(json.dumps(runs), file=sys.stderr)
 
 

@@ -109,6 +109,9 @@ class ModelConfig:
     # ego's constant-velocity extrapolation: for local (root-relative) data, whose trajectory is zero, where the
     # trajectory tokens would be most of the sequence and carry nothing
     predict_traj: bool = True
+    # false: only the ego has trajectory query tokens; neighbours bring their observed tokens alone, so their
+    # predicted futures (which no output reads) are not computed: about 100 instead of 240 tokens a Trajnet++ scene
+    neighbour_queries: bool = True
     num_joints: int = 0  # 0 = the schema's joint count
     max_fps: int = 0  # 0 = the schema's max_fps (the time grid is at this rate)
     max_obs_seconds: float = 4.0  # sizes of the bi-directional time tables
@@ -170,7 +173,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     ema_decay: float = 0.0  # > 0: checkpoints and validation use an exponential moving average of the weights
     seed: int = 0
-    members: int = 1  # > 1: an ensemble, trained side by side in processes (seeds seed + i); see mtm.ensemble
+    members: int = 1  # > 1: an ensemble trained side by side in processes (seeds seed x members + i); mtm.ensemble
     neighbours: int = 8
     pose_mode: str = "displacement"  # "displacement" (per-joint since last obs, as the reference) or "root_relative"
     rotate: bool = False  # random rotation about z in training

@@ -1,5 +1,5 @@
-"""Ensembles: ``train.members = N`` trains N models side by side, one process each (seeds seed .. seed + N - 1,
-the machine's threads shared out), and writes one checkpoint whose prediction is the members' mean.
+"""Ensembles: ``train.members = N`` trains N models side by side, one process each (seeds seed x N .. seed x N +
+N - 1, the machine's threads shared out), and writes one checkpoint whose prediction is the members' mean.
 
 On a CPU, small models use a second thread poorly (Human3.6M's config: 1.39 x the steps on 2 threads), so two
 members on one thread each see about as many samples as one model on both, and their mean predicts better.
@@ -50,9 +50,10 @@ class Ensemble(nn.Module):
 
 
 def member_config(cfg: Config, i: int) -> Config:
-    """Member ``i``'s own config: one model, seed ``train.seed + i``."""
+    """Member ``i``'s own config: one model, seed ``train.seed x members + i`` (ensembles of other seeds share no
+    member)."""
     c = copy.deepcopy(cfg)
-    c.train.members, c.train.seed = 1, cfg.train.seed + i
+    c.train.members, c.train.seed = 1, cfg.train.seed * cfg.train.members + i
     return c
 
 

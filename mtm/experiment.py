@@ -320,7 +320,8 @@ def shipped_recipes() -> list[str]:
 # does not orphan the results made without it
 LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rates"): False, ("train", "mirror"): False,
                 ("model", "pose_retrieval"): False, ("model", "predict_traj"): True,
-                ("train", "ema_decay"): 0.0, ("train", "members"): 1}
+                ("train", "ema_decay"): 0.0, ("train", "members"): 1,
+                ("model", "neighbour_queries"): True}
 
 
 def _key(spec: dict[str, Any]) -> str:

@@ -369,8 +369,8 @@ class MultiTransmotion(nn.Module):
                 elif typ == POSE3D_QUERY and motion is not None:  # ... and the retrieved motion after them
                     hi = self.n_features
                 feats.append(F.pad(x[scene, agent].reshape(R, n, hi - lo), (lo, self.n_features - hi)))
-            if typ == TRAJ_QUERY:
-                oks.append(torch.ones(R, n, dtype=torch.bool, device=dev))
+            if typ == TRAJ_QUERY:  # every agent's, or the ego's alone (model.neighbour_queries = false)
+                oks.append(((agent == 0) | cfg.neighbour_queries)[:, None].expand(R, n))
             elif typ == POSE3D_QUERY:  # ego only
                 oks.append((agent == 0)[:, None] & pose_q[scene, :n_pq].reshape(R, n))
             else:

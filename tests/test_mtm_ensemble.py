@@ -86,14 +86,14 @@ def test_members_train_side_by_side_and_load_as_one(trajnet_out: Path, tmp_path:
     parts = [model_from_checkpoint(load_checkpoint(tmp_path / "ens" / f"member-{i}" / "last.pt"))[0].eval()
              for i in range(2)]
     seeds = [load_checkpoint(tmp_path / "ens" / f"member-{i}" / "last.pt")["config"]["train"]["seed"] for i in range(2)]
-    assert seeds == [3, 4]
+    assert seeds == [6, 7]  # seed x members + i: ensembles of other seeds share no member
     b = _batch(trajnet_out, cfg2)
     model.eval()
     one, two = parts[0](b)["traj"], parts[1](b)["traj"]
     assert not torch.allclose(one, two)
     assert torch.allclose(model(b)["traj"], (one + two) / 2, atol=1e-6)
     # a member is exactly the single run of its seed
-    single = _cfg(seed=4)
+    single = _cfg(seed=7)
     train(trajnet_out, single, tmp_path / "single", max_steps=4, **QUIET)
     s = load_checkpoint(tmp_path / "single" / "last.pt")["model"]
     m1 = load_checkpoint(tmp_path / "ens" / "member-1" / "last.pt")["model"]

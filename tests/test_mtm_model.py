@@ -89,6 +89,37 @@ def test_masked_or_padded_tokens_cannot_change_the_ego_output() -> None:
     assert not torch.allclose(model(b3)["traj"], ref["traj"], atol=1e-4)
 
 
+def test_ego_queries_alone_keep_the_neighbours_observations() -> None:
+    """model.neighbour_queries = false: the social transformer gets the ego's queries and every agent's observed
+    tokens, no neighbour query; a scene of the ego alone predicts as before; neighbours still count."""
+    cfg = tiny_cfg()
+    cfg.model.modalities, cfg.model.predict_pose = ["traj"], False
+    torch.manual_seed(0)
+    full = MultiTransmotion(cfg.model, cfg.mask).eval()
+    ego_only = copy.deepcopy(cfg.model)
+    ego_only.neighbour_queries = False
+    lean = MultiTransmotion(ego_only, cfg.mask).eval()
+    lean.load_state_dict(full.state_dict())  # the same weights: the option adds or drops no tensor
+    b = _batch(cfg)
+    seen = []
+    social = lean.social_transformer
+    lean.social_transformer = lambda st, rows, B: seen.append(st) or social(st, rows, B)  # type: ignore[method-assign]
+    ref, out = full(b), lean(b)
+    obs_tokens = int(b.valid["traj"][b.agent_mask].sum())
+    assert seen[0].h.shape[0] == obs_tokens + b.size * b.pred_frames  # observed + the ego's queries
+    assert not torch.allclose(out["traj"], ref["traj"], atol=1e-5)  # the neighbours' queries did count before
+    alone = copy.deepcopy(b)
+    alone.agent_mask = alone.agent_mask & (torch.arange(alone.agent_mask.shape[1]) == 0)
+    assert torch.allclose(lean(alone)["traj"], full(alone)["traj"], atol=1e-6)
+    moved = copy.deepcopy(b)
+    moved.x["traj"][:, 1] += 5.0  # a neighbour's observed track still reaches the ego
+    assert not torch.allclose(lean(moved)["traj"], out["traj"], atol=1e-4)
+    lean.train()
+    loss, _ = compute_loss(lean(b), b, cfg.train)
+    loss.backward()
+    assert torch.isfinite(loss)
+
+
 def test_inputs_restriction_removes_modalities() -> None:
     cfg = tiny_cfg()
     model = MultiTransmotion(cfg.model, cfg.mask).eval()
