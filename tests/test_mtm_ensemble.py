@@ -150,6 +150,14 @@ def test_cli_ensemble_combines_runs(trajnet_out: Path, tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     model, cfg = model_from_checkpoint(load_checkpoint(tmp_path / "ens.pt"))
     assert isinstance(model, Ensemble) and cfg.train.members == 2
+    import numpy as np
+
+    import mtm
+
+    walk = np.stack([np.arange(9) * 0.4, np.zeros(9)], -1)[None]  # one agent, 9 observed frames
+    p = mtm.load(tmp_path / "ens.pt").predict(walk)  # the Python API takes an ensemble as any checkpoint
+    one = [mtm.load(r).predict(walk).best for r in runs]
+    assert np.allclose(p.best, (one[0] + one[1]) / 2, atol=1e-5)
     # an ensemble and a third run make three members, in order
     r = CliRunner().invoke(main, ["ensemble", str(tmp_path / "ens.pt"), runs[0], "-o", str(tmp_path / "ens3.pt")])
     assert r.exit_code == 0, r.output
