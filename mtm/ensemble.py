@@ -142,6 +142,8 @@ def train_members(data: str | Path, cfg: Config, out: Path, *, init: str | Path 
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
         raise ConfigError("train.members > 1 trains its members as processes on one machine; under torchrun set "
                           "train.members = 1")
+    if resume and not any((out / f"member-{i}" / "last.pt").is_file() for i in range(n)):
+        raise ConfigError(f"--resume: no {out / 'member-0' / 'last.pt'} (or another member's) to resume from")
     from .train import _TrainData
 
     _TrainData.open(data, cfg, list(datasets) or cfg.train.datasets, setting or cfg.train.setting, verify)
