@@ -342,8 +342,9 @@ def experiment_cmd(name, data, out, minutes, seeds, quick, test_split, dry_run, 
 @click.argument("checkpoints", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", "--out", "out", required=True, type=click.Path(dir_okay=False),
               help="the ensemble checkpoint to write")
+@json_option
 @quiet_option
-def ensemble_cmd(checkpoints, out, quiet) -> None:
+def ensemble_cmd(checkpoints, out, as_json, quiet) -> None:
     """One checkpoint predicting the mean of several (the same model and data, e.g. other seeds); eval, predict
     and plot take it as any checkpoint. train.members = N trains such an ensemble side by side."""
     from .checkpoint import save_atomic
@@ -353,6 +354,9 @@ def ensemble_cmd(checkpoints, out, quiet) -> None:
     check_writable(out)
     ck = combine_checkpoints(checkpoints)
     save_atomic(ck, out)
+    if as_json:
+        echo_json({"out": str(out), "members": len(ck["member_steps"]), "member_steps": ck["member_steps"]})
+        return
     info(f"wrote an ensemble of {len(ck['member_steps'])} members ({', '.join(map(str, ck['member_steps']))} "
          f"steps) -> {out}")
 

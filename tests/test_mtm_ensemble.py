@@ -159,8 +159,9 @@ def test_cli_ensemble_combines_runs(trajnet_out: Path, tmp_path: Path) -> None:
     one = [mtm.load(r).predict(walk).best for r in runs]
     assert np.allclose(p.best, (one[0] + one[1]) / 2, atol=1e-5)
     # an ensemble and a third run make three members, in order
-    r = CliRunner().invoke(main, ["ensemble", str(tmp_path / "ens.pt"), runs[0], "-o", str(tmp_path / "ens3.pt")])
-    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(main, ["ensemble", str(tmp_path / "ens.pt"), runs[0], "-o", str(tmp_path / "ens3.pt"),
+                                  "--json"])
+    assert r.exit_code == 0 and json.loads(r.stdout)["member_steps"] == [2, 2, 2], r.output
     three = load_checkpoint(tmp_path / "ens3.pt")
     assert three["member_steps"] == [2, 2, 2]
     s0 = load_checkpoint(runs[0])["model"]
