@@ -149,7 +149,10 @@ def _claims(g: Group) -> list[str]:
                 continue
             ok = a < b * c.factor if c.factor == 1 else a <= b * c.factor
             where = f"N = {n}: " if n is not None else ""
-            checks.append((ok, f"{where}{_fmt(a)} vs {_fmt(b)}" + (f" x {c.factor:g} = {_fmt(b * c.factor)}"
+            bar = b * c.factor
+            # two values that round alike are shown with more digits, so the verdict is visible in the text
+            fine = (lambda x: f"{x:.3f}") if _fmt(a) == _fmt(bar) and a != bar else _fmt
+            checks.append((ok, f"{where}{fine(a)} vs {fine(b)}" + (f" x {c.factor:g} = {fine(bar)}"
                                                                      if c.factor != 1 else "")))
         if not checks:
             lines.append(f"- {c.text}: **not measured** (no results for {c.variant} and {c.than})")
