@@ -111,7 +111,7 @@ class Predictor:
         data = {"traj": _future_nan(xy, Tp)}
         present = {"traj": _future_false(seen, Tp)}
         if pose is not None:
-            J = self.cfg.model.num_joints
+            J = self.model.cfg.num_joints
             p = _array(pose, "pose")
             if p.shape != (A, To, J, 3):
                 raise UnihumotionError(f"pose must be (agents, observed frames, joints, 3) = {(A, To, J, 3)}, "

@@ -37,6 +37,7 @@ class Ensemble(nn.Module):
     def __init__(self, members: Sequence[nn.Module]):
         super().__init__()
         self.members = nn.ModuleList(members)
+        self.cfg = getattr(members[0], "cfg", None)  # the members' model config (resolved, e.g. num_joints)
 
     def forward(self, b: Any, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
         outs = [m(b, inputs=inputs) for m in self.members]
