@@ -110,7 +110,7 @@ class ModelConfig:
     # trajectory tokens would be most of the sequence and carry nothing
     predict_traj: bool = True
     # false: only the ego has trajectory query tokens; neighbours bring their observed tokens alone, so their
-    # predicted futures (which no output reads) are not computed: about 100 instead of 240 tokens a Trajnet++ scene
+    # predicted futures (which no output reads) are not computed: 100 instead of 240 tokens for 8 agents, 10 + 20 frames
     neighbour_queries: bool = True
     num_joints: int = 0  # 0 = the schema's joint count
     max_fps: int = 0  # 0 = the schema's max_fps (the time grid is at this rate)
