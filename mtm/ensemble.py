@@ -2,7 +2,8 @@
 N - 1, the machine's threads shared out), and writes one checkpoint whose prediction is the members' mean.
 
 On a CPU, small models use a second thread poorly (Human3.6M's config: 1.39 x the steps on 2 threads), so two
-members on one thread each see about as many samples as one model on both, and their mean predicts better.
+members on one thread each see more samples between them than one model on both (2 x against 1.39 x), and their
+mean predicted better (-1.4 mm on S9, docs/results.md).
 An ensemble checkpoint is an ordinary one: its config says ``members = N`` and its weights are named
 ``members.<i>.<tensor>``, so eval, predict and plot load it as they load any other.
 """
@@ -46,9 +47,6 @@ class Ensemble(nn.Module):
             mean["pose_valid"] = torch.stack([o["pose_valid"] for o in outs]).all(0)
         return mean
 
-    def num_params(self) -> int:
-        return sum(p.numel() for p in self.parameters())
-
 
 def member_config(cfg: Config, i: int) -> Config:
     """Member ``i``'s own config: one model, seed ``train.seed x members + i`` (ensembles of other seeds share no
@@ -72,29 +70,30 @@ def combine_checkpoints(paths: Sequence[str | Path]) -> dict[str, Any]:
     """One ensemble checkpoint from separately trained ones (e.g. seeds run on several machines). They must share
     the model config, frame setting and datasets; an ensemble among them is taken apart into its members."""
     cks: list[dict[str, Any]] = []
-    cfgs: list[Config] = []
+    base: Config | None = None  # the first member's config: the ensemble's, with members = len(cks)
+    first: dict[str, Any] = {}
     for path in paths:
         ck = load_checkpoint(path)
         cfg = Config.from_dict(ck["config"], where=f"{path} config")
+        same = {"model config": cfg.to_dict()["model"], "frame setting": ck.get("setting"),
+                "datasets": ck.get("datasets")}
+        first = first or same
+        differs = next((what for what in same if same[what] != first[what]), None)
+        if differs:
+            raise ConfigError(f"its {differs} differs from {paths[0]}'s: an ensemble's members must be the same "
+                              "model on the same data", path)
         if cfg.train.members > 1:  # its members, one by one
             steps = ck.get("member_steps") or [0] * cfg.train.members
             for i in range(cfg.train.members):
                 pre = f"members.{i}."
                 cks.append({**ck, "step": steps[i],
                             "model": {k[len(pre):]: v for k, v in ck["model"].items() if k.startswith(pre)}})
-                cfgs.append(member_config(cfg, i))
         else:
             cks.append(ck)
-            cfgs.append(cfg)
-        for what, get in (("model config", lambda j: cfgs[j].to_dict()["model"]),
-                          ("frame setting", lambda j: cks[j].get("setting")),
-                          ("datasets", lambda j: cks[j].get("datasets"))):
-            if get(-1) != get(0):
-                raise ConfigError(f"its {what} differs from {paths[0]}'s: an ensemble's members must be the same "
-                                  "model on the same data", path)
+        base = base or (member_config(cfg, 0) if cfg.train.members > 1 else cfg)
     if len(cks) < 2:
         raise ConfigError("an ensemble needs at least 2 members", paths[0] if paths else None)
-    cfg = copy.deepcopy(cfgs[0])
+    cfg = copy.deepcopy(base)
     cfg.train.members = len(cks)
     cfg.validate(f"{paths[0]} config, as an ensemble")
     return ensemble_checkpoint(cfg, cks)
