@@ -122,10 +122,15 @@ def check_state(model: MultiTransmotion, state: dict[str, torch.Tensor], where: 
 
 
 def model_from_checkpoint(ck: dict[str, Any], where: str | Path = "checkpoint",
-                          build: Callable[[Config], torch.nn.Module] | None = None) -> tuple[MultiTransmotion, Config]:
+                          build: Callable[[Config], torch.nn.Module] | None = None,
+                          test_mirror: bool | None = None) -> tuple[MultiTransmotion, Config]:
     """The model a checkpoint's config builds, with its weights (strict: every tensor, every shape). ``build``
-    makes another model from the config (as :func:`mtm.train.train`'s, e.g. the LSTM baseline's)."""
+    makes another model from the config (as :func:`mtm.train.train`'s, e.g. the LSTM baseline's). With
+    ``model.test_mirror`` (``test_mirror`` None: the checkpoint's) the model predicts with its mirror image."""
     cfg = Config.from_dict(ck["config"], where=f"{where} config")
+    if test_mirror is not None and test_mirror != cfg.model.test_mirror:
+        cfg.model.test_mirror = test_mirror
+        cfg.validate(f"{where} config, with test_mirror = {str(test_mirror).lower()}")
     make = build or (lambda c: MultiTransmotion(c.model, c.mask))
     model = make(cfg)
     if cfg.train.members > 1:  # an ensemble checkpoint: weights members.<i>.*
@@ -134,6 +139,10 @@ def model_from_checkpoint(ck: dict[str, Any], where: str | Path = "checkpoint",
         model = Ensemble([model] + [make(cfg) for _ in range(cfg.train.members - 1)])
     check_state(model, ck["model"], where)
     model.load_state_dict(ck["model"])
+    if cfg.model.test_mirror:
+        from .ensemble import MirrorAverage
+
+        model = MirrorAverage(model)
     return model, cfg
 
 

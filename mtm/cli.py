@@ -157,6 +157,8 @@ def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out
               "primary pedestrian, per-type results under by_tag) instead of every window")
 @click.option("--paired-cv", is_flag=True, help="also report the paired difference from constant velocity on the same "
               "windows, with a 95% interval from a bootstrap over agents (vs_cv)")
+@click.option("--test-mirror/--no-test-mirror", default=None, help="average the prediction with the mirrored-back "
+              "prediction of the mirror image (model.test_mirror)  [default: the checkpoint's config]")
 @click.option("--batch-size", default=64, type=click.IntRange(min=1), help="windows per batch")
 @click.option("--max-batches", default=0, type=click.IntRange(min=0), help="stop after N batches (0: every window)")
 @json_option
@@ -167,8 +169,8 @@ def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out
 @progress_option
 @_verify
 def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inputs, pose_noise_std, pose_keep_ratio,
-             mpjpe_ms, windows, nba, scenes, paired_cv, batch_size, max_batches, as_json, output, quiet, progress,
-             verify) -> None:
+             mpjpe_ms, windows, nba, scenes, paired_cv, test_mirror, batch_size, max_batches, as_json, output, quiet,
+             progress, verify) -> None:
     """Evaluate a checkpoint or a baseline on one split."""
     from .baselines import ConstantVelocity
     from .checkpoint import load_checkpoint, model_from_checkpoint
@@ -188,10 +190,12 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
         if checkpoint is None:
             _fail("--checkpoint is required for --model mtm (or use --model cv)")
         ck = load_checkpoint(checkpoint)
-        model, cfg = model_from_checkpoint(ck, checkpoint)
+        model, cfg = model_from_checkpoint(ck, checkpoint, test_mirror=test_mirror)
         setting = setting or ck.get("setting", "")
         names = datasets or ck.get("datasets", [])
     else:
+        if test_mirror:
+            _fail("--test-mirror is for --model mtm: a baseline has no mirror to average")
         cfg = load_config(config)
         model = ConstantVelocity()
         names = datasets

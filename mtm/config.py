@@ -136,6 +136,9 @@ class ModelConfig:
     # like the last 0.4 s (a softmax over their distances, as HRI's motion attention but without learned keys), and
     # the head adds that motion with a learned gain per knot (from 0): what a repeating motion did after its last cycle
     pose_retrieval: bool = False
+    # at evaluation and prediction: the mean of the prediction and the mirrored-back prediction of the mirror image
+    # (mtm.ensemble.MirrorAverage), for a model trained on mirrored windows too (train.mirror); twice the compute
+    test_mirror: bool = False
 
     def resolved(self) -> ModelConfig:
         """Copy with schema-dependent zeros filled in."""
@@ -268,6 +271,10 @@ class Config:
             (t.grad_clip > 0, "train.grad_clip must be > 0"),
             (not t.mirror or not {"bbox2d", "bbox3d"} & set(m.modalities),
              "train.mirror handles traj, pose3d and pose2d only: drop the bbox modalities or the mirror"),
+            (not m.test_mirror or not {"bbox2d", "bbox3d"} & set(m.modalities),
+             "model.test_mirror handles traj, pose3d and pose2d only: drop the bbox modalities or the mirror"),
+            (not m.test_mirror or m.k_modes == 1, "model.test_mirror averages two trajectory predictions, which "
+             "needs model.k_modes = 1"),
             (t.seed >= 0, "train.seed must be >= 0"),
             (1 <= t.members <= 64, "train.members must be in 1..64"),
             (t.members == 1 or m.k_modes == 1, "train.members > 1 averages the members' trajectories, which needs "

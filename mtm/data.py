@@ -11,6 +11,7 @@ NaN where absent. Here we:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -91,6 +92,23 @@ def mirror_windows(raw: dict[str, np.ndarray], flip: np.ndarray) -> None:
             v[..., 0] *= -1
             raw[m] = raw[m].copy()  # the reader's arrays stay untouched
             raw[m][flip] = v
+
+
+def mirror_batch(b: Batch, heading_frame: bool) -> Batch:
+    """The mirror image of a prepared batch, as :func:`mirror_windows` before :func:`prepare` would give it: world x
+    negated shows as y negated in the heading frame (x without it) on trajectories and 3D poses, and as image x
+    negated on 2D poses; each left joint swapped with its right twin. The targets are left as they are."""
+    axis = 1 if heading_frame else 0
+    swap = list(get_schema().mirrored_joints())
+    x, valid = dict(b.x), dict(b.valid)
+    for m, ax in (("traj", axis), ("pose3d", axis), ("pose2d", 0)):
+        if m in x:
+            v = x[m][..., swap, :].clone() if m != "traj" else x[m].clone()
+            v[..., ax] = -v[..., ax]
+            x[m] = v
+            if m != "traj":
+                valid[m] = valid[m][..., swap]
+    return dataclasses.replace(b, x=x, valid=valid)
 
 
 def pose_frames(cfg: Config, fps: float, obs: int, pred: int) -> tuple[int, int]:

@@ -25,9 +25,11 @@ from torch import Tensor, nn
 
 from unihumotion.cliutil import dumps
 from unihumotion.errors import UnihumotionError
+from unihumotion.schema import get_schema
 
 from .checkpoint import load_checkpoint, save_atomic
 from .config import Config, ConfigError
+from .data import mirror_batch
 from .outputs import write_text_atomic
 
 
@@ -41,11 +43,38 @@ class Ensemble(nn.Module):
         self.cfg = getattr(members[0], "cfg", None)  # the members' model config (resolved, e.g. num_joints)
 
     def forward(self, b: Any, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
-        outs = [m(b, inputs=inputs) for m in self.members]
-        mean = {k: torch.stack([o[k] for o in outs]).mean(0) for k in outs[0] if k != "pose_valid"}
-        if "pose_valid" in outs[0]:
-            mean["pose_valid"] = torch.stack([o["pose_valid"] for o in outs]).all(0)
-        return mean
+        return mean_outputs([m(b, inputs=inputs) for m in self.members])
+
+
+class MirrorAverage(nn.Module):
+    """Test-time mirroring (``model.test_mirror``): the mean of the prediction of the scene and the mirrored-back
+    prediction of its mirror image (:func:`mtm.data.mirror_batch`), for a model trained on both (``train.mirror``)."""
+
+    def __init__(self, model: nn.Module):
+        super().__init__()
+        self.model = model
+        self.cfg = model.cfg
+
+    def forward(self, b: Any, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
+        heading = self.cfg.heading_frame
+        plain = self.model(b, inputs=inputs)
+        out = dict(self.model(mirror_batch(b, heading), inputs=inputs))
+        out["traj"] = out["traj"].clone()
+        out["traj"][..., 1 if heading else 0] *= -1  # (B, Tp, K, 2)
+        if "pose" in out:
+            swap = list(get_schema().mirrored_joints())
+            out["pose"] = out["pose"][:, :, swap].clone()  # (B, Tpp, J, 3)
+            out["pose"][..., 1 if heading else 0] *= -1
+            out["pose_valid"] = out["pose_valid"][:, :, swap]
+        return mean_outputs([plain, out])
+
+
+def mean_outputs(outs: Sequence[dict[str, Tensor]]) -> dict[str, Tensor]:
+    """The mean of several predictions of one batch; a pose joint counts as predicted where every one predicts it."""
+    mean = {k: torch.stack([o[k] for o in outs]).mean(0) for k in outs[0] if k != "pose_valid"}
+    if "pose_valid" in outs[0]:
+        mean["pose_valid"] = torch.stack([o["pose_valid"] for o in outs]).all(0)
+    return mean
 
 
 def member_config(cfg: Config, i: int) -> Config:

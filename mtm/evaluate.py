@@ -21,6 +21,7 @@ from unihumotion.schema import get_schema
 from .baselines import constant_velocity
 from .config import Config, ConfigError
 from .data import Batch, BatchPlan, Source, load_batch
+from .ensemble import MirrorAverage
 from .metrics import (
     DEFAULT_MPJPE_MS,
     LED_UNITS,
@@ -185,6 +186,8 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
     if protocol is not None and acc is not None and acc.ms:
         res["mpjpe_protocol"] = {"description": protocol.description, "frame": "local (root-relative)",
                                  "joints": [get_schema().joints[j] for j in protocol.unified_joints()]}
+    if isinstance(model, MirrorAverage):
+        res["test_mirror"] = True
     if inputs is not None:
         res["inputs"] = list(inputs)
     if pose_noise_std:

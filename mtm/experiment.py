@@ -324,16 +324,24 @@ LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rate
                 ("model", "neighbour_queries"): True}
 
 
+# config fields that change only how a trained model predicts: left out of a training's key (its checkpoint is
+# reused as it is) and, where set, part of the evaluation's
+INFERENCE_FIELDS = (("model", "test_mirror"),)
+
+
 def _key(spec: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
 def _keyed(cfg: Config) -> dict[str, Any]:
-    """The config as the keys see it: :data:`LATER_FIELDS` at their default left out."""
+    """The config as the keys see it: :data:`LATER_FIELDS` at their default, and :data:`INFERENCE_FIELDS`, left
+    out."""
     d = cfg.to_dict()
     for (table, name), default in LATER_FIELDS.items():
         if d[table].get(name) == default:
             del d[table][name]
+    for table, name in INFERENCE_FIELDS:
+        d[table].pop(name, None)
     return d
 
 
@@ -508,13 +516,14 @@ def _build(r: Recipe, seeds: int | None, test_split: str, fp: Callable[[Sequence
                                  pretrain(v.init) if v.init else None, mins, steps, share)
                         todo.append((n, s, u, cfg))
             for n, s, u, cfg in todo:
+                run_ev = {**ev, "test_mirror": True} if u is not None and cfg.model.test_mirror else ev
                 name = ".".join([r.name, tn, v.name] + ([f"n{n}"] if n is not None else [])
                                 + ([f"s{s}"] if s is not None else []))
                 check_name(name, "run name", where)
                 spec = {"experiment": r.name, "task": tn, "variant": v.name, "model": v.model, "n": n, "seed": s,
-                        "train": u.key if u else None, "eval": ev, "quick": quick, "data": fp([t.dataset]),
+                        "train": u.key if u else None, "eval": run_ev, "quick": quick, "data": fp([t.dataset]),
                         "config": _keyed(cfg) if u is None else None}
-                run = Run(name, tn, v, n, s, u, cfg, ev, spec, _key(spec))
+                run = Run(name, tn, v, n, s, u, cfg, run_ev, spec, _key(spec))
                 runs.append(run)
                 by_variant.setdefault((tn, v.name), []).append(run)
     return runs, sorted(units.values(), key=lambda u: u.init is not None)
@@ -659,7 +668,8 @@ class Runner:
         else:
             ck_rel = f"train/{run.unit.folder}/{ev['checkpoint']}.pt"
             model, cfg = model_from_checkpoint(load_checkpoint(self.out / ck_rel), self.out / ck_rel,
-                                               build=LSTMBaseline.from_config if run.unit.model == "lstm" else None)
+                                               build=LSTMBaseline.from_config if run.unit.model == "lstm" else None,
+                                               test_mirror=bool(ev.get("test_mirror")))
         sources = open_sources(self.ds, ev["split"], [ev["dataset"]], ev["setting"], scenes=ev["scenes"],
                                verify=self.verify)
         if not sources:

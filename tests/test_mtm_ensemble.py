@@ -173,3 +173,84 @@ def test_cli_ensemble_combines_runs(trajnet_out: Path, tmp_path: Path) -> None:
     r = CliRunner().invoke(main, ["ensemble", runs[0], str(tmp_path / "other" / "last.pt"), "-o",
                                   str(tmp_path / "bad.pt")])
     assert r.exit_code == 2 and "model config differs" in r.output and not (tmp_path / "bad.pt").exists()
+
+
+# ------------------------------------------------------------------------------------ test-time mirroring
+def _mirror_cfg(heading: bool):
+    from mtm.config import Config
+
+    cfg = Config()
+    cfg.model.modalities, cfg.model.heading_frame, cfg.model.k_modes = ["traj", "pose3d"], heading, 1
+    cfg.train.pose_mode = "root_relative"  # the last observed pose is not 0, so a joint swap shows
+    return cfg
+
+
+@pytest.mark.parametrize("heading", [True, False])
+def test_mirror_batch_is_the_prepared_mirror_image(heading: bool) -> None:
+    import dataclasses
+
+    import numpy as np
+
+    from mtm.data import mirror_batch, mirror_windows, prepare
+    from mtm.synthetic import FakeWindowSet
+
+    cfg = _mirror_cfg(heading)
+    wb = FakeWindowSet(n=6, agents=3).batch(range(6))
+    raw = {m: np.asarray(v, np.float32) for m, v in wb.data.items()}
+    mirror_windows(raw, np.ones(6, bool))
+    want = prepare(dataclasses.replace(wb, data=raw), cfg)  # mirrored in the world, then prepared
+    got = mirror_batch(prepare(wb, cfg), heading)
+    assert set(got.x) == set(want.x) == {"traj", "pose3d"}
+    for m in want.x:
+        assert torch.allclose(got.x[m], want.x[m], atol=1e-5), m
+        assert torch.equal(got.valid[m], want.valid[m]), m
+    assert not torch.allclose(got.x["pose3d"], prepare(wb, cfg).x["pose3d"], atol=1e-3)
+
+
+@pytest.mark.parametrize("heading", [True, False])
+def test_mirror_average_of_a_mirror_symmetric_predictor_is_itself(heading: bool) -> None:
+    """Constant velocity and zero velocity predict the mirror image of a mirrored scene, so averaging changes
+    nothing: a wrong axis or a missing joint swap on either side of the model would."""
+    from mtm.baselines import ConstantVelocity
+    from mtm.data import prepare
+    from mtm.ensemble import MirrorAverage
+    from mtm.synthetic import FakeWindowSet
+
+    cfg = _mirror_cfg(heading)
+    b = prepare(FakeWindowSet(n=6, agents=3, obs=10, pred=20, fps=5.0).batch(range(6)), cfg)
+    cv = ConstantVelocity()
+    cv.cfg = cfg.model
+    plain, averaged = cv(b), MirrorAverage(cv)(b)
+    assert plain["pose"].abs().max() > 0.05 and plain["traj"].abs().max() > 0.05
+    for k in ("traj", "pose"):
+        assert torch.allclose(averaged[k], plain[k], atol=1e-5), k
+    assert torch.equal(averaged["pose_valid"], plain["pose_valid"])
+
+
+def test_test_mirror_from_config_and_cli(trajnet_out: Path, tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from mtm.cli import main
+    from mtm.ensemble import MirrorAverage
+
+    cfg = _cfg()
+    cfg.model.modalities = ["traj", "pose3d"]  # (the mirror has no rule for boxes)
+    train(trajnet_out, cfg, tmp_path / "a", max_steps=2, **QUIET)
+    ck = load_checkpoint(tmp_path / "a" / "last.pt")
+    assert not isinstance(model_from_checkpoint(ck)[0], MirrorAverage)
+    model, cfg = model_from_checkpoint(ck, test_mirror=True)
+    assert isinstance(model, MirrorAverage) and cfg.model.test_mirror
+    b = _batch(trajnet_out, cfg)
+    plain = model.model(b)["traj"]
+    assert not torch.allclose(model(b)["traj"], plain, atol=1e-4)  # an untrained model is not mirror-symmetric
+    args = ["eval", "--checkpoint", str(tmp_path / "a" / "last.pt"), "--data", str(trajnet_out), "--json"]
+    on, off = (CliRunner().invoke(main, args + flag) for flag in (["--test-mirror"], []))
+    assert on.exit_code == 0 == off.exit_code, on.output + off.output
+    on, off = json.loads(on.stdout), json.loads(off.stdout)
+    assert on["test_mirror"] is True and "test_mirror" not in off and on["ade"] != off["ade"]
+    bad = CliRunner().invoke(main, ["eval", "--model", "cv", "--data", str(trajnet_out), "--test-mirror"])
+    assert bad.exit_code != 0 and "--test-mirror is for --model mtm" in bad.output
+    wide = _cfg()
+    wide.model.modalities, wide.model.k_modes, wide.model.test_mirror = ["traj"], 3, True
+    with pytest.raises(ConfigError, match="test_mirror .*k_modes = 1"):
+        wide.validate()

@@ -355,3 +355,17 @@ def test_a_config_field_added_later_keeps_the_keys_of_earlier_results() -> None:
     assert _key({"config": _keyed(cfg)}) == _key({"config": old})  # the key a result had before the field existed
     cfg.model.pose_history_knots = 10
     assert _keyed(cfg)["model"]["pose_history_knots"] == 10 and _key({"config": _keyed(cfg)}) != _key({"config": old})
+
+
+def test_an_inference_field_reuses_the_training_and_rekeys_the_evaluation() -> None:
+    """model.test_mirror changes how a trained model predicts, not its training: the recipe's trainings keep their
+    keys (their checkpoints are reused), and its runs are scored again."""
+    base = plan(load_recipe("h36m"), quick=True)
+    recipe = load_recipe("h36m")
+    for t in recipe.task.values():
+        t.set["model.test_mirror"] = not load_config("h36m").model.test_mirror
+    flipped = plan(recipe, quick=True)
+    assert [u.key for u in flipped.units] == [u.key for u in base.units]
+    trained = [(a, b) for a, b in zip(base.runs, flipped.runs) if a.unit is not None]
+    assert trained and all(a.key != b.key for a, b in trained)
+    assert all(a.key == b.key for a, b in zip(base.runs, flipped.runs) if a.unit is None)  # the floor stays
