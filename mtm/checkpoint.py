@@ -142,7 +142,7 @@ def model_from_checkpoint(ck: dict[str, Any], where: str | Path = "checkpoint",
     if cfg.model.test_mirror:
         from .ensemble import MirrorAverage
 
-        model = MirrorAverage(model)
+        model = MirrorAverage(model, cfg.model.heading_frame)
     return model, cfg
 
 

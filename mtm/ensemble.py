@@ -50,13 +50,13 @@ class MirrorAverage(nn.Module):
     """Test-time mirroring (``model.test_mirror``): the mean of the prediction of the scene and the mirrored-back
     prediction of its mirror image (:func:`mtm.data.mirror_batch`), for a model trained on both (``train.mirror``)."""
 
-    def __init__(self, model: nn.Module):
+    def __init__(self, model: nn.Module, heading_frame: bool):
         super().__init__()
-        self.model = model
-        self.cfg = model.cfg
+        self.model, self.heading_frame = model, heading_frame
+        self.cfg = getattr(model, "cfg", None)  # the model's config, as an unwrapped model has it
 
     def forward(self, b: Any, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
-        heading = self.cfg.heading_frame
+        heading = self.heading_frame
         plain = self.model(b, inputs=inputs)
         out = dict(self.model(mirror_batch(b, heading), inputs=inputs))
         out["traj"] = out["traj"].clone()

@@ -219,8 +219,7 @@ def test_mirror_average_of_a_mirror_symmetric_predictor_is_itself(heading: bool)
     cfg = _mirror_cfg(heading)
     b = prepare(FakeWindowSet(n=6, agents=3, obs=10, pred=20, fps=5.0).batch(range(6)), cfg)
     cv = ConstantVelocity()
-    cv.cfg = cfg.model
-    plain, averaged = cv(b), MirrorAverage(cv)(b)
+    plain, averaged = cv(b), MirrorAverage(cv, heading)(b)
     assert plain["pose"].abs().max() > 0.05 and plain["traj"].abs().max() > 0.05
     for k in ("traj", "pose"):
         assert torch.allclose(averaged[k], plain[k], atol=1e-5), k
