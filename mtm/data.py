@@ -95,7 +95,8 @@ def mirror_windows(raw: dict[str, np.ndarray], flip: np.ndarray) -> None:
 
 
 def mirror_batch(b: Batch, heading_frame: bool) -> Batch:
-    """The mirror image of a prepared batch, as :func:`mirror_windows` before :func:`prepare` would give it: world x
+    """The mirror image of a prepared batch, as :func:`mirror_windows` before :func:`prepare` would give it (with no
+    random rotation, as at evaluation): world x
     negated shows as y negated in the heading frame (x without it) on trajectories and 3D poses, and as image x
     negated on 2D poses; each left joint swapped with its right twin. The targets are left as they are."""
     axis = 1 if heading_frame else 0

@@ -56,15 +56,15 @@ class MirrorAverage(nn.Module):
         self.cfg = getattr(model, "cfg", None)  # the model's config, as an unwrapped model has it
 
     def forward(self, b: Any, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
-        heading = self.heading_frame
         plain = self.model(b, inputs=inputs)
-        out = dict(self.model(mirror_batch(b, heading), inputs=inputs))
+        out = dict(self.model(mirror_batch(b, self.heading_frame), inputs=inputs))
+        axis = 1 if self.heading_frame else 0  # the axis mirror_batch negated
         out["traj"] = out["traj"].clone()
-        out["traj"][..., 1 if heading else 0] *= -1  # (B, Tp, K, 2)
+        out["traj"][..., axis] *= -1  # (B, Tp, K, 2)
         if "pose" in out:
             swap = list(get_schema().mirrored_joints())
             out["pose"] = out["pose"][:, :, swap].clone()  # (B, Tpp, J, 3)
-            out["pose"][..., 1 if heading else 0] *= -1
+            out["pose"][..., axis] *= -1
             out["pose_valid"] = out["pose_valid"][:, :, swap]
         return mean_outputs([plain, out])
 
