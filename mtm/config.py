@@ -109,9 +109,10 @@ class ModelConfig:
     # ego's constant-velocity extrapolation: for local (root-relative) data, whose trajectory is zero, where the
     # trajectory tokens would be most of the sequence and carry nothing
     predict_traj: bool = True
-    # false: only the ego has trajectory query tokens; neighbours bring their observed tokens alone, so their
-    # predicted futures (which no output reads) are not computed: 100 instead of 240 tokens for 8 agents, 10 + 20 frames
-    neighbour_queries: bool = True
+    # false (the CPU default): only the ego has trajectory query tokens; neighbours bring their observed tokens alone,
+    # so their predicted futures (which no output reads) are not computed: 100 instead of 240 tokens for 8 agents,
+    # 10 + 20 frames. true: every agent's future is queried, as the paper's model (the *-paper configs)
+    neighbour_queries: bool = False
     num_joints: int = 0  # 0 = the schema's joint count
     max_fps: int = 0  # 0 = the schema's max_fps (the time grid is at this rate)
     max_obs_seconds: float = 4.0  # sizes of the bi-directional time tables
@@ -169,7 +170,7 @@ class TrainConfig:
     train_split: str = "train"
     val_split: str = "val"
     batch_size: int = 64  # paper: 32
-    epochs: int = 4  # paper: 60 (pre-training), 25-50 (fine-tuning)
+    epochs: int = 7  # paper: 60 (pre-training), 25-50 (fine-tuning)
     lr: float = 1e-3  # paper: 1e-4
     lr_drop_fraction: float = 0.8  # lr x lr_drop_factor after this fraction of the steps
     lr_drop_factor: float = 0.1

@@ -316,8 +316,8 @@ def shipped_recipes() -> list[str]:
 
 
 # ------------------------------------------------------------------------------------------------ the plan
-# config fields added after results were recorded: left out of the keys while at their default, so a new option
-# does not orphan the results made without it
+# config fields added after results were recorded, with the value those results had: left out of the keys while
+# at that value, so a new option (or a new default: neighbour_queries) does not orphan the results made without it
 LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rates"): False, ("train", "mirror"): False,
                 ("model", "pose_retrieval"): False, ("model", "predict_traj"): True,
                 ("train", "ema_decay"): 0.0, ("train", "members"): 1,

@@ -342,15 +342,17 @@ def test_report_tables_spread_floor_references_and_claims(tmp_path: Path) -> Non
 
 
 def test_a_config_field_added_later_keeps_the_keys_of_earlier_results() -> None:
-    """Fields in LATER_FIELDS are keyed only when set, so adding an option does not orphan recorded results."""
+    """Fields in LATER_FIELDS are keyed only when not at the value the recorded results had, so adding an option
+    (or changing a default) does not orphan those results; INFERENCE_FIELDS are never keyed."""
     from mtm.config import Config
-    from mtm.experiment import LATER_FIELDS, _key, _keyed
+    from mtm.experiment import INFERENCE_FIELDS, LATER_FIELDS, _key, _keyed
 
     cfg = Config()
-    for (table, name), default in LATER_FIELDS.items():
-        assert getattr(getattr(cfg, table), name) == default and name not in _keyed(cfg)[table]
+    for (table, name), recorded in LATER_FIELDS.items():  # the value the recorded results had
+        setattr(getattr(cfg, table), name, recorded)
+        assert name not in _keyed(cfg)[table]
     old = cfg.to_dict()
-    for table, name in LATER_FIELDS:
+    for table, name in [*LATER_FIELDS, *INFERENCE_FIELDS]:
         del old[table][name]
     assert _key({"config": _keyed(cfg)}) == _key({"config": old})  # the key a result had before the field existed
     cfg.model.pose_history_knots = 10

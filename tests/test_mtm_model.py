@@ -94,6 +94,7 @@ def test_ego_queries_alone_keep_the_neighbours_observations() -> None:
     tokens, no neighbour query; a scene of the ego alone predicts as before; neighbours still count."""
     cfg = tiny_cfg()
     cfg.model.modalities, cfg.model.predict_pose = ["traj"], False
+    cfg.model.neighbour_queries = True  # every agent's queries, as the paper's model
     torch.manual_seed(0)
     full = MultiTransmotion(cfg.model, cfg.mask).eval()
     ego_only = copy.deepcopy(cfg.model)
