@@ -78,6 +78,11 @@ def set_rng_state(s: dict[str, Any]) -> None:
     random.setstate((p["version"], tuple(p["state"]), p["gauss_next"]))
 
 
+# config fields whose default has changed, with their old default: a checkpoint written before the change, whose
+# config has no such field, was trained with the old value
+OLD_DEFAULTS = {("model", "neighbour_queries"): True}
+
+
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read a checkpoint: footer checksum first, then ``torch.load(weights_only=True)``, so no code runs; every
     problem is one line naming the file."""
@@ -104,6 +109,9 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     major = str(ck.get("schema_version", "0")).split(".")[0]
     if major != str(get_schema().major):
         raise ConfigError(f"written for schema {ck.get('schema_version')}, this is {get_schema().version}", path)
+    for (table, name), old in OLD_DEFAULTS.items():
+        if isinstance(ck["config"].get(table), dict):
+            ck["config"][table].setdefault(name, old)
     return ck
 
 

@@ -94,7 +94,8 @@ def dataclass_from_table(cls: type, raw: Any, prefix: str, where: str) -> Any:
 @dataclass
 class ModelConfig:
     """The model. The defaults are the CPU-scale model that beat constant velocity on held-out real Trajnet++ in 14
-    minutes on 2 cores (docs/results.md, run I); the paper's size is in the ``*-paper`` configs."""
+    minutes on 2 cores (docs/results.md, run I), with only the ego's future queried (``neighbour_queries``); the
+    paper's size and model are in the ``*-paper`` configs."""
 
     d_model: int = 64  # paper: 128
     n_heads: int = 4

@@ -137,6 +137,21 @@ def test_flipped_byte_truncation_and_old_checkpoints_are_refused(tmp_path: Path)
     assert "checksum mismatch" in one_error_line(r)
 
 
+def test_a_checkpoint_from_before_a_default_changed_loads_as_it_was_trained(tmp_path: Path) -> None:
+    """neighbour_queries became false by default; a checkpoint whose config predates the field had every agent's
+    queries, and loads with them (one whose config names the field keeps its value)."""
+    from mtm.checkpoint import OLD_DEFAULTS, model_from_checkpoint
+
+    assert Config().model.neighbour_queries is False and OLD_DEFAULTS[("model", "neighbour_queries")] is True
+    cfg = _tiny()
+    old = _ck(cfg)
+    del old["config"]["model"]["neighbour_queries"]
+    save_atomic(old, tmp_path / "old.pt")
+    assert model_from_checkpoint(load_checkpoint(tmp_path / "old.pt"))[1].model.neighbour_queries is True
+    save_atomic(_ck(cfg), tmp_path / "new.pt")
+    assert model_from_checkpoint(load_checkpoint(tmp_path / "new.pt"))[1].model.neighbour_queries is False
+
+
 def test_rng_state_round_trips_exactly_through_a_checkpoint(tmp_path: Path) -> None:
     torch.manual_seed(3)
     np.random.seed(4)
