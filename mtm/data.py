@@ -94,21 +94,30 @@ def mirror_windows(raw: dict[str, np.ndarray], flip: np.ndarray) -> None:
             raw[m][flip] = v
 
 
+def mirror_axis(heading_frame: bool) -> int:
+    """The axis of a prepared batch on which world x negated shows: y in the heading frame, x without it."""
+    return 1 if heading_frame else 0
+
+
+def mirror_coords(v: Tensor, axis: int, joints: bool) -> Tensor:
+    """``v`` (..., [J,] C) mirrored: coordinate ``axis`` negated and, with ``joints``, each left joint (dim -2)
+    swapped with its right twin. Inputs and predictions alike."""
+    v = v[..., list(get_schema().mirrored_joints()), :].clone() if joints else v.clone()
+    v[..., axis] = -v[..., axis]
+    return v
+
+
 def mirror_batch(b: Batch, heading_frame: bool) -> Batch:
     """The mirror image of a prepared batch, as :func:`mirror_windows` before :func:`prepare` would give it (with no
-    random rotation, as at evaluation): world x
-    negated shows as y negated in the heading frame (x without it) on trajectories and 3D poses, and as image x
-    negated on 2D poses; each left joint swapped with its right twin. The targets are left as they are."""
-    axis = 1 if heading_frame else 0
-    swap = list(get_schema().mirrored_joints())
+    random rotation, as at evaluation): trajectories and 3D poses mirrored on :func:`mirror_axis`, 2D poses on
+    image x, joint validity swapped with the joints. The targets are left as they are."""
+    axis = mirror_axis(heading_frame)
     x, valid = dict(b.x), dict(b.valid)
     for m, ax in (("traj", axis), ("pose3d", axis), ("pose2d", 0)):
         if m in x:
-            v = x[m][..., swap, :].clone() if m != "traj" else x[m].clone()
-            v[..., ax] = -v[..., ax]
-            x[m] = v
+            x[m] = mirror_coords(x[m], ax, joints=m != "traj")
             if m != "traj":
-                valid[m] = valid[m][..., swap]
+                valid[m] = valid[m][..., list(get_schema().mirrored_joints())]
     return dataclasses.replace(b, x=x, valid=valid)
 
 

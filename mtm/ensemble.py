@@ -29,7 +29,7 @@ from unihumotion.schema import get_schema
 
 from .checkpoint import load_checkpoint, save_atomic
 from .config import Config, ConfigError
-from .data import mirror_batch
+from .data import mirror_axis, mirror_batch, mirror_coords
 from .outputs import write_text_atomic
 
 
@@ -58,14 +58,11 @@ class MirrorAverage(nn.Module):
     def forward(self, b: Any, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
         plain = self.model(b, inputs=inputs)
         out = dict(self.model(mirror_batch(b, self.heading_frame), inputs=inputs))
-        axis = 1 if self.heading_frame else 0  # the axis mirror_batch negated
-        out["traj"] = out["traj"].clone()
-        out["traj"][..., axis] *= -1  # (B, Tp, K, 2)
+        axis = mirror_axis(self.heading_frame)
+        out["traj"] = mirror_coords(out["traj"], axis, joints=False)  # (B, Tp, K, 2)
         if "pose" in out:
-            swap = list(get_schema().mirrored_joints())
-            out["pose"] = out["pose"][:, :, swap].clone()  # (B, Tpp, J, 3)
-            out["pose"][..., axis] *= -1
-            out["pose_valid"] = out["pose_valid"][:, :, swap]
+            out["pose"] = mirror_coords(out["pose"], axis, joints=True)  # (B, Tpp, J, 3)
+            out["pose_valid"] = out["pose_valid"][..., list(get_schema().mirrored_joints())]
         return mean_outputs([plain, out])
 
 

@@ -334,11 +334,11 @@ def _key(spec: dict[str, Any]) -> str:
 
 
 def _keyed(cfg: Config) -> dict[str, Any]:
-    """The config as the keys see it: :data:`LATER_FIELDS` at their default, and :data:`INFERENCE_FIELDS`, left
-    out."""
+    """The config as the keys see it: :data:`LATER_FIELDS` at their recorded value, and :data:`INFERENCE_FIELDS`,
+    left out."""
     d = cfg.to_dict()
-    for (table, name), default in LATER_FIELDS.items():
-        if d[table].get(name) == default:
+    for (table, name), recorded in LATER_FIELDS.items():
+        if d[table].get(name) == recorded:
             del d[table][name]
     for table, name in INFERENCE_FIELDS:
         d[table].pop(name, None)
