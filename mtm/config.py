@@ -198,6 +198,10 @@ class TrainConfig:
     subset: int = 0
     subset_seed: int = 0
     subset_scenes: bool = False
+    # this fraction of the training windows (of the subset, when one is drawn: its last positions in the
+    # permutation) is the val set instead of the val split, scored before the first step too, so that best.pt is
+    # never worse on it than the starting weights (a pre-training); for few-shot fine-tuning
+    holdout: float = 0.0
 
 
 @dataclass
@@ -288,6 +292,7 @@ class Config:
              "must be >= 0"),
             (t.max_minutes >= 0, "train.max_minutes must be >= 0"),
             (t.subset >= 0 and t.subset_seed >= 0, "train.subset and train.subset_seed must be >= 0"),
+            (0.0 <= t.holdout < 1.0, "train.holdout must be in [0, 1)"),
         ]
         for ok, msg in checks:
             if not ok:

@@ -291,9 +291,10 @@ class WindowSubset:
                                neighbours=neighbours)
 
 
-def subset_sources(sources: Sequence[Source], n: int, seed: int) -> list[Source]:
+def subset_sources(sources: Sequence[Source], n: int, seed: int, part: slice = slice(None)) -> list[Source]:
     """Keep ``n`` windows over all ``sources`` together (0: all): the first n of one permutation drawn from
-    ``seed``, so that for one seed a smaller subset is inside every larger one. Raises ConfigError when the sources
+    ``seed``, so that for one seed a smaller subset is inside every larger one. ``part`` keeps only those positions
+    of the n (``slice(0, n - h)`` to train on, ``slice(n - h, n)`` held out). Raises ConfigError when the sources
     hold fewer than ``n``."""
     if n <= 0:
         return list(sources)
@@ -303,7 +304,7 @@ def subset_sources(sources: Sequence[Source], n: int, seed: int) -> list[Source]
         kind = "scenes" if any(s.scenes for s in sources) else "windows"
         raise ConfigError(f"train.subset = {n}, but only {total} training {kind} in "
                           f"{', '.join(s.name for s in sources) or 'no source'}")
-    keep = np.sort(np.random.default_rng(seed).permutation(total)[:n])
+    keep = np.sort(np.random.default_rng(seed).permutation(total)[:n][part])
     bounds = np.cumsum([0, *sizes])
     out = []
     for s, lo, hi in zip(sources, bounds[:-1], bounds[1:]):

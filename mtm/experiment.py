@@ -321,7 +321,7 @@ def shipped_recipes() -> list[str]:
 LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rates"): False, ("train", "mirror"): False,
                 ("model", "pose_retrieval"): False, ("model", "predict_traj"): True,
                 ("train", "ema_decay"): 0.0, ("train", "members"): 1,
-                ("model", "neighbour_queries"): True}
+                ("model", "neighbour_queries"): True, ("train", "holdout"): 0.0}
 
 
 # config fields that change only how a trained model predicts: left out of a training's key (its checkpoint is
@@ -664,10 +664,12 @@ class Runner:
 
         ev = run.eval
         if run.unit is None:
-            model, cfg, ck_rel = ConstantVelocity(), run.cfg, None
+            model, cfg, ck_rel, ck_step = ConstantVelocity(), run.cfg, None, None
         else:
             ck_rel = f"train/{run.unit.folder}/{ev['checkpoint']}.pt"
-            model, cfg = model_from_checkpoint(load_checkpoint(self.out / ck_rel), self.out / ck_rel,
+            ck = load_checkpoint(self.out / ck_rel)
+            ck_step = ck.get("step")  # best.pt: the step it was chosen at (0: the starting weights)
+            model, cfg = model_from_checkpoint(ck, self.out / ck_rel,
                                                build=LSTMBaseline.from_config if run.unit.model == "lstm" else None,
                                                test_mirror=bool(ev.get("test_mirror")))
         sources = open_sources(self.ds, ev["split"], [ev["dataset"]], ev["setting"], scenes=ev["scenes"],
@@ -679,7 +681,7 @@ class Runner:
         res = evaluate_source(model, sources[0], cfg, batch_size=ev["batch_size"], inputs=ev["inputs"],
                               pose_noise_std=ev["pose_noise_std"], pose_keep_ratio=ev["pose_keep_ratio"],
                               max_batches=ev["max_batches"], windows=ev["windows"])  # ConfigError: HRI's windows do not fit
-        res["checkpoint"] = ck_rel
+        res["checkpoint"], res["checkpoint_step"] = ck_rel, ck_step
         return res
 
     def run(self) -> list[dict[str, Any]]:

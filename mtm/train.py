@@ -147,13 +147,22 @@ class _TrainData:
     def open(cls, data: str | Path, cfg: Config, datasets: Sequence[str], setting: str, verify: bool) -> _TrainData:
         t = cfg.train
         ds = open_data(data, verify)
-        sources = subset_sources(open_sources(ds, t.train_split, datasets, setting, scenes=t.subset_scenes), t.subset,
-                                 t.subset_seed)
+        every = open_sources(ds, t.train_split, datasets, setting, scenes=t.subset_scenes)
+        n = t.subset or sum(map(len, every))
+        h = round(n * t.holdout)
+        if t.holdout and not 1 <= h < n:
+            raise ConfigError(f"train.holdout = {t.holdout} of {n} training windows leaves no window to "
+                              f"{'validate on' if h < 1 else 'train on'}")
+        sources = subset_sources(every, n if h else t.subset, t.subset_seed, slice(0, n - h) if h else slice(None))
         if not sources:
             raise ConfigError(f"no {t.train_split!r} windows in {data}" + (f" for setting {setting!r}" if setting else "")
                               + (f" of {', '.join(datasets)}" if datasets else ""))
-        val_sources = open_sources(ds, t.val_split, [s.dataset for s in sources], setting)
-        val_sources = [v for v in val_sources if any(v.setting == s.setting and v.dataset == s.dataset for s in sources)]
+        if h:  # the held-out part is the val set
+            val_sources = subset_sources(every, n, t.subset_seed, slice(n - h, n))
+        else:
+            val_sources = open_sources(ds, t.val_split, [s.dataset for s in sources], setting)
+            val_sources = [v for v in val_sources
+                           if any(v.setting == s.setting and v.dataset == s.dataset for s in sources)]
         frame_settings = {s.setting: {**s.windows.setting.to_dict()} if hasattr(s.windows, "setting") and
                           hasattr(s.windows.setting, "to_dict") else {} for s in sources}
         weights = _source_weights(sources, cfg)
@@ -248,6 +257,8 @@ class _Run:
                            initial=self.step)
         t0 = time.time()
         self.stopped = False  # by the time cap
+        if self.step == 0 and t.holdout:
+            self.validate()  # the starting weights (a pre-training) may already be the best on the held-out part
         while self.step < self.total and not self.stopped:
             self.plan.set_epoch(self.epoch)
             todo = self.plan.batches()

@@ -72,7 +72,10 @@ def test_every_recipe_runs_quick_keeps_finished_runs_and_reports(quick_data: Pat
     assert {r["variant"] for r in few} == {"pretrained", "scratch", "lstm", "cv"}
     assert {(r["n"], r["seed"]) for r in few if r["variant"] == "pretrained"} == {(4, 0), (4, 1), (8, 0), (8, 1)}
     assert all(r["pretrain"]["steps"] >= 1 for r in few if r["variant"] == "pretrained")
-    assert "trajnetpp/train/trajnetpp scenes (4)" in outputs["few-shot"]  # N scene records, not every window
+    # N scene records, not every window: of N = 4, one is held out to choose the checkpoint on (train.holdout)
+    assert "trajnetpp/train/trajnetpp scenes (3)" in outputs["few-shot"]
+    assert all(r["checkpoint"].endswith("/best.pt") and r["checkpoint_step"] is not None
+               for r in few if r["variant"] != "cv")
     # one pre-training trained once and reused by the experiments that start from it
     assert len(list((out / "train").glob("pretrain-dynamic-*"))) == 1
     assert "training pretrain-dynamic" not in outputs["pretrained-vs-specific"]
@@ -271,6 +274,11 @@ def test_subsets_are_seeded_nested_and_checked() -> None:
     assert subset_sources(srcs, 0, 0) == srcs
     with pytest.raises(ConfigError, match="train.subset = 51, but only 50 training windows"):
         subset_sources(srcs, 51, 0)
+    # a held-out part: the two parts are disjoint and make up the subset; the training part is nested across N
+    fit, held = subset_sources(srcs, 25, 3, slice(0, 20)), subset_sources(srcs, 25, 3, slice(20, 25))
+    assert sum(map(len, fit)) == 20 and sum(map(len, held)) == 5
+    assert kept(fit) | kept(held) == kept(large) and not kept(fit) & kept(held)
+    assert kept(subset_sources(srcs, 10, 3, slice(0, 8))) < kept(fit)
 
 
 def test_lstm_baseline_learns_and_reads_its_neighbours() -> None:

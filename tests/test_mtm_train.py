@@ -8,12 +8,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from click.testing import CliRunner
 
 from mtm.checkpoint import load_checkpoint, load_init, model_from_checkpoint
 from mtm.cli import main
-from mtm.config import load_config
+from mtm.config import ConfigError, load_config
 from mtm.data import load_batch, open_sources
 from mtm.model import MultiTransmotion
 from mtm.train import train
@@ -70,6 +71,22 @@ def test_resume_gives_the_same_weights(trajnet_out: Path, tmp_path: Path) -> Non
     loss = lambda rows: [r["loss"] for r in rows if "loss" in r]  # noqa: E731
     assert loss(la) == loss(lb)
     assert any("val_score" in r for r in la)  # the run crossed an epoch: validation ran
+
+
+def test_holdout_validates_on_held_out_windows_from_the_start(trajnet_out: Path, tmp_path: Path) -> None:
+    cfg = _cfg()
+    cfg.train.subset, cfg.train.holdout, cfg.train.batch_size = 40, 0.25, 8
+    train(trajnet_out, cfg, tmp_path / "run", max_steps=6, progress=False, log=lambda *_: None)
+    rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    val = [r for r in rows if "val_score" in r]
+    assert val[0]["step"] == 0  # the starting weights are scored before the first step
+    assert {r["results"][0]["samples"] for r in val} == {10}  # on the 10 held-out windows, not the val split
+    assert sum(1 for r in rows if "loss" in r) == 6  # 30 training windows, batch 8: 4 steps an epoch
+    best = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert best["best_val"] == min(r["val_score"] for r in val)
+    cfg.train.holdout = 0.01  # 40 x 0.01 rounds to no window
+    with pytest.raises(ConfigError, match="train.holdout = 0.01 of 40 training windows leaves no window to validate"):
+        train(trajnet_out, cfg, tmp_path / "run2", max_steps=1, progress=False, log=lambda *_: None)
 
 
 def test_cli_train_then_eval(trajnet_out: Path, tmp_path: Path) -> None:
