@@ -97,17 +97,22 @@ def main() -> None:
 @click.option("-o", "--output", "--out", "out", default="runs/mtm", type=click.Path(file_okay=False),
               help="run folder")
 @click.option("--resume", is_flag=True, help="continue from OUT/last.pt")
+@click.option("--holdout", default=None, type=click.FloatRange(0, 1, max_open=True),
+              help="fraction of the training windows kept out as the val set: best.pt is the best on them, the "
+                   "starting weights included (fine-tuning on few scenes; default: the config's train.holdout)")
 @progress_option
 @json_option
 @quiet_option
 @_verify
-def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out, resume, progress, as_json, quiet,
-              verify) -> None:
+def train_cmd(data, config, init, setting, datasets, max_steps, max_minutes, out, resume, holdout, progress, as_json,
+              quiet, verify) -> None:
     """Pre-train or fine-tune (same command; --init loads pre-trained weights)."""
     from .config import load_config
     from .train import train
 
     cfg = load_config(config)
+    if holdout is not None:
+        cfg.train.holdout = holdout
     if setting:
         _check_split_setting(data, None, setting, datasets)
     summary = train(data, cfg, out, init=init, resume=resume, setting=setting, datasets=datasets,
