@@ -109,8 +109,9 @@ class Group:
 def _table(g: Group) -> list[str]:
     t = g.spec
     head = t.headline or t.metrics[0]
+    kept = [r for r in g.results if str(r.get("checkpoint") or "").endswith("/best.pt") and "checkpoint_step" in r]
     cols = ["variant", "N", "seeds", *g.labels] + ([f"{g.labels[t.metrics.index(head)]} / floor"] if t.floor else []) + \
-        ["steps", "train min"]
+        ["steps"] + (["best.pt at step"] if kept else []) + ["train min"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     floor_head = g.floor(head)
     for variant, n, rs in g.rows():
@@ -126,13 +127,17 @@ def _table(g: Group) -> list[str]:
             cells.append(f"{mean / floor_head:.3f}" if mean is not None and floor_head else "-")
         steps, mins = _stats([r.get("steps", 0) for r in rs]), _stats([r.get("minutes", 0.0) for r in rs])
         trained = model not in BASELINE_MODELS and steps[0]
-        cells += [f"{steps[0]:.0f}" if trained else "-", f"{mins[0]:.2f}" if trained else "-"]
+        cells.append(f"{steps[0]:.0f}" if trained else "-")
+        if kept:  # per seed: the step whose weights were scored (0: the starting weights)
+            at = [r["checkpoint_step"] for r in rs if r in kept]
+            cells.append(", ".join(map(str, at)) if trained and at else "-")
+        cells.append(f"{mins[0]:.2f}" if trained else "-")
         lines.append("| " + " | ".join(cells) + " |")
     for ref in t.reference:
         cells = [f"*{ref.name}*", "", ""] + [_fmt(ref.values.get(m)) for m in t.metrics]
         if t.floor:
             cells.append("")
-        lines.append("| " + " | ".join(cells + ["", ""]) + " |")
+        lines.append("| " + " | ".join(cells + [""] * (3 if kept else 2)) + " |")
     return lines
 
 

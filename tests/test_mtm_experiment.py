@@ -100,6 +100,8 @@ def test_every_recipe_runs_quick_keeps_finished_runs_and_reports(quick_data: Pat
         assert f"## {name}: " in md
     assert "| cv (floor) |" in md and "| zero-velocity (floor) |" in md and "*HRI (Mao et al. 2020), published*" in md
     assert "--quick: synthetic data" in md and "Claims:" in md
+    few_md = md.split("## few-shot: ")[1].split("\n## ")[0]  # the step each kept checkpoint was chosen at
+    assert "| best.pt at step |" in few_md
     groups = {(j["experiment"], j["task"]) for j in (json.loads(p.read_text()) for p in out.glob("*/result.json"))}
     pngs = sorted(rep.glob("*.png"))
     assert {p.name for p in pngs} == {f"{e}.{t}.png" for e, t in groups}
