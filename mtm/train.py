@@ -151,7 +151,8 @@ class _TrainData:
         n = t.subset or sum(map(len, every))
         h = round(n * t.holdout)
         if t.holdout and not 1 <= h < n:
-            raise ConfigError(f"train.holdout = {t.holdout} of {n} training windows leaves no window to "
+            kind = "scenes" if t.subset_scenes else "windows"
+            raise ConfigError(f"train.holdout = {t.holdout} of {n} training {kind} leaves none to "
                               f"{'validate on' if h < 1 else 'train on'}")
         sources = subset_sources(every, n if h else t.subset, t.subset_seed, slice(0, n - h) if h else slice(None))
         if not sources:

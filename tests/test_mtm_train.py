@@ -96,7 +96,7 @@ def test_holdout_validates_on_held_out_windows_from_the_start(trajnet_out: Path,
     assert kept["step"] == 0 and all(torch.equal(start["model"][k], kept["model"][k]) for k in start["model"])
     assert load_checkpoint(tmp_path / "ft" / "last.pt")["step"] == 4
     cfg.train.holdout = 0.01  # 40 x 0.01 rounds to no window
-    with pytest.raises(ConfigError, match="train.holdout = 0.01 of 40 training windows leaves no window to validate"):
+    with pytest.raises(ConfigError, match="train.holdout = 0.01 of 40 training windows leaves none to validate on"):
         train(trajnet_out, cfg, tmp_path / "run2", max_steps=1, progress=False, log=lambda *_: None)
 
 
