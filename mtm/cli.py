@@ -52,8 +52,8 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except UnihumotionError as e:
             _fail(str(e))
-        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
-            raise
+        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort, BrokenPipeError):
+            raise  # click's own handling; a broken pipe (| head) ends quietly there, as in unihumotion
         except Exception:
             traceback.print_exc()
             click.echo(BUG_LINE, err=True)

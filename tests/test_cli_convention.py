@@ -190,3 +190,20 @@ def test_name_lists_are_repeated_or_comma_separated(out: Path) -> None:
     assert one.exit_code == two.exit_code == 0 and _strict(one.stdout) == _strict(two.stdout)
     r = CliRunner().invoke(uh_cli, ["windows", str(out), "--setting", "trajnetpp", "--dataset", "a/b"])
     assert isinstance(r.exception, UnihumotionError) and "invalid dataset 'a/b'" in str(r.exception)
+
+
+@pytest.mark.parametrize("tool", ["unihumotion", "mtm"])
+def test_a_reader_that_stops_early_ends_the_command_quietly(out: Path, tool: str) -> None:
+    """``| head``: the read end of stdout is closed before the command writes, so its first write fails; both
+    tools stop as click does (exit 1, nothing on stderr), not with a traceback."""
+    import os
+
+    args = ["stats", str(out)] if tool == "unihumotion" else ["eval", "--model", "cv", "--data", str(out)]
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        p = subprocess.run([sys.executable, "-m", f"{tool}.cli", *args], stdout=write, stderr=subprocess.PIPE,
+                           text=True, timeout=300)
+    finally:
+        os.close(write)
+    assert p.returncode == 1 and p.stderr == "", p.stderr
