@@ -109,7 +109,10 @@ class Group:
 def _table(g: Group) -> list[str]:
     t = g.spec
     head = t.headline or t.metrics[0]
-    kept = [r for r in g.results if str(r.get("checkpoint") or "").endswith("/best.pt") and "checkpoint_step" in r]
+    def chosen(r: dict[str, Any]) -> bool:  # scored from best.pt, whose step the result records
+        return str(r.get("checkpoint") or "").endswith("/best.pt") and "checkpoint_step" in r
+
+    kept = any(map(chosen, g.results))
     cols = ["variant", "N", "seeds", *g.labels] + ([f"{g.labels[t.metrics.index(head)]} / floor"] if t.floor else []) + \
         ["steps"] + (["best.pt at step"] if kept else []) + ["train min"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
@@ -129,7 +132,7 @@ def _table(g: Group) -> list[str]:
         trained = model not in BASELINE_MODELS and steps[0]
         cells.append(f"{steps[0]:.0f}" if trained else "-")
         if kept:  # per seed: the step whose weights were scored (0: the starting weights)
-            at = [r["checkpoint_step"] for r in rs if r in kept]
+            at = [r["checkpoint_step"] for r in rs if chosen(r)]
             cells.append(", ".join(map(str, at)) if trained and at else "-")
         cells.append(f"{mins[0]:.2f}" if trained else "-")
         lines.append("| " + " | ".join(cells) + " |")

@@ -154,16 +154,16 @@ class _TrainData:
             kind = "scenes" if t.subset_scenes else "windows"
             raise ConfigError(f"train.holdout = {t.holdout} of {n} training {kind} leaves none to "
                               f"{'validate on' if h < 1 else 'train on'}")
-        sources = subset_sources(every, n if h else t.subset, t.subset_seed, slice(0, n - h) if h else slice(None))
+        if h:  # the last h of the n train nothing: they are the val set
+            sources = subset_sources(every, n, t.subset_seed, slice(0, n - h))
+            val_sources = subset_sources(every, n, t.subset_seed, slice(n - h, n))
+        else:
+            sources = subset_sources(every, t.subset, t.subset_seed)
+            val_sources = [v for v in open_sources(ds, t.val_split, [s.dataset for s in sources], setting)
+                           if any(v.setting == s.setting and v.dataset == s.dataset for s in sources)]
         if not sources:
             raise ConfigError(f"no {t.train_split!r} windows in {data}" + (f" for setting {setting!r}" if setting else "")
                               + (f" of {', '.join(datasets)}" if datasets else ""))
-        if h:  # the held-out part is the val set
-            val_sources = subset_sources(every, n, t.subset_seed, slice(n - h, n))
-        else:
-            val_sources = open_sources(ds, t.val_split, [s.dataset for s in sources], setting)
-            val_sources = [v for v in val_sources
-                           if any(v.setting == s.setting and v.dataset == s.dataset for s in sources)]
         frame_settings = {s.setting: {**s.windows.setting.to_dict()} if hasattr(s.windows, "setting") and
                           hasattr(s.windows.setting, "to_dict") else {} for s in sources}
         weights = _source_weights(sources, cfg)

@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from importlib import resources
 from pathlib import Path
 
 import pytest
@@ -86,7 +87,7 @@ def test_holdout_validates_on_held_out_windows_from_the_start(trajnet_out: Path,
     assert best["best_val"] == min(r["val_score"] for r in val)
     # a fine-tuning that only makes things worse (lr 1e4) keeps its starting weights as best.pt
     toml = tmp_path / "wild.toml"
-    tiny = (Path(__file__).parents[1] / "mtm" / "configs" / "tiny.toml").read_text()
+    tiny = (resources.files("mtm") / "configs" / "tiny.toml").read_text()  # where load_config finds it
     toml.write_text(tiny.replace("lr = 1e-3", "lr = 1e4\nsubset = 40"))  # the same model as the first run
     r = CliRunner().invoke(main, ["train", "--data", str(trajnet_out), "--config", str(toml), "--max-steps", "4",
                                   "--init", str(tmp_path / "run" / "last.pt"), "--holdout", "0.25",
