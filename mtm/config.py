@@ -29,6 +29,7 @@ class ConfigError(UnihumotionError):
 
 _TYPE_WORDS = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
 _PLURAL = {int: "integers", float: "numbers", bool: "booleans", str: "strings"}
+INIT_HEADS = ("mode_mean", "random")  # train.init_heads
 MAX_INT = 2**31 - 1  # sizes, counts and seeds beyond this are typos, not requests
 
 
@@ -202,6 +203,10 @@ class TrainConfig:
     # permutation) is the val set instead of the val split, scored before the first step too, so that best.pt is
     # never worse on it than the starting weights (a pre-training); for few-shot fine-tuning
     holdout: float = 0.0
+    # how an output head that differs in shape from the --init checkpoint's starts: "mode_mean" starts a one-mode
+    # trajectory head as the mean of the checkpoint's K modes (the head is linear, so it predicts the mean of the
+    # K trajectories) and any other head at random; "random" starts every such head at random
+    init_heads: str = "mode_mean"
 
 
 @dataclass
@@ -293,6 +298,7 @@ class Config:
             (t.max_minutes >= 0, "train.max_minutes must be >= 0"),
             (t.subset >= 0 and t.subset_seed >= 0, "train.subset and train.subset_seed must be >= 0"),
             (0.0 <= t.holdout < 1.0, "train.holdout must be in [0, 1)"),
+            (t.init_heads in INIT_HEADS, f"train.init_heads must be one of {', '.join(INIT_HEADS)}"),
         ]
         for ok, msg in checks:
             if not ok:

@@ -321,26 +321,31 @@ def shipped_recipes() -> list[str]:
 LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rates"): False, ("train", "mirror"): False,
                 ("model", "pose_retrieval"): False, ("model", "predict_traj"): True,
                 ("train", "ema_decay"): 0.0, ("train", "members"): 1,
-                ("model", "neighbour_queries"): True, ("train", "holdout"): 0.0}
+                ("model", "neighbour_queries"): True, ("train", "holdout"): 0.0,
+                ("train", "init_heads"): "random"}
 
 
 # config fields that change only how a trained model predicts: left out of a training's key (its checkpoint is
 # reused as it is) and, where set, part of the evaluation's
 INFERENCE_FIELDS = (("model", "test_mirror"),)
 
+# config fields that only say how a training's output heads start from its init checkpoint
+INIT_FIELDS = (("train", "init_heads"),)
+
 
 def _key(spec: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
-def _keyed(cfg: Config) -> dict[str, Any]:
-    """The config as the keys see it: :data:`LATER_FIELDS` at their recorded value, and :data:`INFERENCE_FIELDS`,
-    left out."""
+def _keyed(cfg: Config, init: bool = False) -> dict[str, Any]:
+    """The config as the keys see it: :data:`LATER_FIELDS` at their recorded value, :data:`INFERENCE_FIELDS`, and
+    :data:`INIT_FIELDS` where they cannot act (no init checkpoint, or no one-mode trajectory head), left out."""
     d = cfg.to_dict()
     for (table, name), recorded in LATER_FIELDS.items():
         if d[table].get(name) == recorded:
             del d[table][name]
-    for table, name in INFERENCE_FIELDS:
+    heads_start = init and cfg.model.predict_traj and cfg.model.k_modes == 1
+    for table, name in INFERENCE_FIELDS + (() if heads_start else INIT_FIELDS):
         d[table].pop(name, None)
     return d
 
@@ -461,7 +466,7 @@ def _build(r: Recipe, seeds: int | None, test_split: str, fp: Callable[[Sequence
         cfg.validate(f"{where}: {label}")
         if quick:
             mins, steps = 0.0, QUICK_STEPS
-        spec = {"model": model, "config": _keyed(cfg), "datasets": list(datasets), "setting": setting,
+        spec = {"model": model, "config": _keyed(cfg, init is not None), "datasets": list(datasets), "setting": setting,
                 "init": init.key if init else None, "minutes": round(mins, 4), "max_steps": steps,
                 "data": fp(datasets)}
         u = Unit(label, model, cfg, list(datasets), setting, init, mins, steps, spec, _key(spec),

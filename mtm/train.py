@@ -94,7 +94,7 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
     rank, world, device = _dist_setup()
     model = _build_model(cfg, device, build, ck, out / "last.pt")
     if init_ck is not None:
-        missing, unexpected = load_init(model, init_ck, where=init)
+        missing, unexpected = load_init(model, init_ck, where=init, heads=cfg.train.init_heads)
         if rank == 0:
             log(f"init from {init}: {len(missing)} missing keys{': ' + ', '.join(missing) if missing else ''}; "
                 f"{len(unexpected)} unexpected keys{': ' + ', '.join(unexpected) if unexpected else ''}")

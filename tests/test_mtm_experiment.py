@@ -369,6 +369,24 @@ def test_a_config_field_added_later_keeps_the_keys_of_earlier_results() -> None:
     assert _keyed(cfg)["model"]["pose_history_knots"] == 10 and _key({"config": _keyed(cfg)}) != _key({"config": old})
 
 
+def test_train_init_heads_is_keyed_only_where_it_can_act() -> None:
+    """train.init_heads decides how a one-mode trajectory head starts from an init checkpoint: a training without an
+    init, or without such a head, keeps its key whatever it says; a fine-tuning with one is keyed by it."""
+    from mtm.config import Config
+    from mtm.experiment import _key, _keyed
+
+    def key(init_heads: str, init: bool, k_modes: int = 1, predict_traj: bool = True) -> str:
+        cfg = Config()
+        cfg.train.init_heads, cfg.model.k_modes, cfg.model.predict_traj = init_heads, k_modes, predict_traj
+        return _key({"config": _keyed(cfg, init)})
+
+    assert key("mode_mean", False) == key("random", False)
+    assert key("mode_mean", True, k_modes=6) == key("random", True, k_modes=6)
+    assert key("mode_mean", True, predict_traj=False) == key("random", True, predict_traj=False)
+    assert key("mode_mean", True) != key("random", True)
+    assert key("random", True) == key("random", False)  # "random" is what the recorded fine-tunings did
+
+
 def test_an_inference_field_reuses_the_training_and_rekeys_the_evaluation() -> None:
     """model.test_mirror changes how a trained model predicts, not its training: the recipe's trainings keep their
     keys (their checkpoints are reused), and its runs are scored again."""

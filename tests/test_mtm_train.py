@@ -55,6 +55,27 @@ def test_checkpoint_round_trip(trajnet_out: Path, tmp_path: Path) -> None:
     assert torch.equal(other.tokenizer.weight, model.tokenizer.weight)
 
 
+def test_one_mode_head_starts_as_the_mean_of_the_pretrained_modes(trajnet_out: Path) -> None:
+    cfg6 = load_config("tiny")  # 6 modes, the constant-velocity anchor and heading frame as shipped
+    cfg6.model.cv_anchor = cfg6.model.heading_frame = True
+    torch.manual_seed(0)
+    pre = MultiTransmotion(cfg6.model).eval()
+    for p in pre.traj_head.parameters():  # modes well apart, so a wrong average cannot pass by chance
+        torch.nn.init.normal_(p, std=0.5)
+    cfg1 = load_config("tiny")
+    cfg1.model.cv_anchor = cfg1.model.heading_frame = True
+    cfg1.model.k_modes = 1
+    b = load_batch(open_sources(trajnet_out, "test", setting="trajnetpp")[0], list(range(6)), cfg1, train=False)
+    mean = pre(b)["traj"].mean(2)  # (B, Tp, 2): the mean of the 6 predicted trajectories
+    one = MultiTransmotion(cfg1.model).eval()
+    missing, unexpected = load_init(one, {"model": pre.state_dict()})  # heads = "mode_mean", the default
+    assert missing == ["score_head.bias", "score_head.weight"] and "traj_head.weight (shape)" not in unexpected
+    assert torch.allclose(one(b)["traj"][:, :, 0], mean, atol=1e-5)
+    rnd = MultiTransmotion(cfg1.model).eval()
+    missing, _ = load_init(rnd, {"model": pre.state_dict()}, heads="random")
+    assert "traj_head.weight" in missing and not torch.allclose(rnd(b)["traj"][:, :, 0], mean, atol=1e-3)
+
+
 def test_resume_gives_the_same_weights(trajnet_out: Path, tmp_path: Path) -> None:
     cfg = _cfg()
     cfg.mask.enabled = True  # masks are random: resume must replay them
