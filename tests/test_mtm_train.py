@@ -55,8 +55,8 @@ def test_checkpoint_round_trip(trajnet_out: Path, tmp_path: Path) -> None:
     assert torch.equal(other.tokenizer.weight, model.tokenizer.weight)
 
 
-def test_one_mode_head_starts_as_the_mean_of_the_pretrained_modes(trajnet_out: Path) -> None:
-    cfg6 = load_config("tiny")  # 6 modes, the constant-velocity anchor and heading frame as shipped
+def test_one_mode_head_starts_as_the_mean_of_the_pretrained_modes(trajnet_out: Path, tmp_path: Path) -> None:
+    cfg6 = load_config("tiny")  # 6 modes; the constant-velocity anchor and heading frame, as the few-shot recipe has
     cfg6.model.cv_anchor = cfg6.model.heading_frame = True
     torch.manual_seed(0)
     pre = MultiTransmotion(cfg6.model).eval()
@@ -74,6 +74,14 @@ def test_one_mode_head_starts_as_the_mean_of_the_pretrained_modes(trajnet_out: P
     rnd = MultiTransmotion(cfg1.model).eval()
     missing, _ = load_init(rnd, {"model": pre.state_dict()}, heads="random")
     assert "traj_head.weight" in missing and not torch.allclose(rnd(b)["traj"][:, :, 0], mean, atol=1e-3)
+    # a fine-tuning says so in its log
+    train(trajnet_out, _cfg(), tmp_path / "pre", max_steps=1, progress=False, log=lambda *_: None)
+    cfg = _cfg()
+    cfg.model.k_modes = 1
+    lines: list[str] = []
+    train(trajnet_out, cfg, tmp_path / "ft", init=tmp_path / "pre" / "last.pt", max_steps=1, progress=False,
+          log=lines.append)
+    assert any("traj_head: the mean of the checkpoint's 6 modes" in x for x in lines), lines
 
 
 def test_resume_gives_the_same_weights(trajnet_out: Path, tmp_path: Path) -> None:
