@@ -76,8 +76,11 @@ def test_every_recipe_runs_quick_keeps_finished_runs_and_reports(quick_data: Pat
     assert "trajnetpp/train/trajnetpp scenes (3)" in outputs["few-shot"]
     assert all(r["checkpoint"].endswith("/best.pt") and r["checkpoint_step"] is not None
                for r in few if r["variant"] != "cv")
-    # one pre-training trained once and reused by the experiments that start from it
-    assert len(list((out / "train").glob("pretrain-dynamic-*"))) == 1
+    # one pre-training trained once and reused by the experiments that start from it (masking's dynamic-mask
+    # pre-training has its own mix, each source a fifth, as its results were recorded)
+    pvs = [json.loads(p.read_text()) for p in out.glob("pretrained-vs-specific.*.pretrained.*/result.json")]
+    shared = {r["pretrain"]["key"] for r in few + pvs if r["variant"] == "pretrained"}
+    assert len(shared) == 1 and pvs and len(list((out / "train").glob(f"pretrain-dynamic-{shared.pop()}"))) == 1
     assert "training pretrain-dynamic" not in outputs["pretrained-vs-specific"]
     assert (out / "train" / ".gitignore").read_text().strip().endswith("*")
     # robustness variants score the trained T + 3D P models, they train nothing
