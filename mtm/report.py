@@ -67,6 +67,14 @@ def _fmt(v: float | None, sd: float | None = None) -> str:
     return f(v) + (f" ± {f(sd)}" if sd is not None else "")
 
 
+def _apart(a: float, b: float) -> tuple[str, str]:
+    """``a`` and ``b`` as :func:`_fmt` writes them, with more decimals (up to 6) where those would look alike."""
+    decimals = 1 if abs(a) >= 10 else 3
+    while decimals < 6 and f"{a:.{decimals}f}" == f"{b:.{decimals}f}" and a != b:
+        decimals += 1
+    return f"{a:.{decimals}f}", f"{b:.{decimals}f}"
+
+
 class Group:
     """The results of one (experiment, task), with the recipe's task table (from the newest result)."""
 
@@ -152,23 +160,31 @@ def _claims(g: Group) -> list[str]:
         for n in sizes:
             if n is not None and (n < c.n_min or (c.n_max and n > c.n_max)):
                 continue
-            a, b = g.value(c.variant, n, c.metric)[0], g.value(c.than, n, c.metric)[0]
+            (a, sd_a, _), (b, sd_b, _) = g.value(c.variant, n, c.metric), g.value(c.than, n, c.metric)
             if a is None or b is None:
                 continue
             ok = a < b * c.factor if c.factor == 1 else a <= b * c.factor
             where = f"N = {n}: " if n is not None else ""
             bar = b * c.factor
             # two values that round alike are shown with more digits, so the verdict is visible in the text
-            fine = (lambda x: f"{x:.3f}") if _fmt(a) == _fmt(bar) and a != bar else _fmt
-            checks.append((ok, f"{where}{fine(a)} vs {fine(b)}" + (f" x {c.factor:g} = {fine(bar)}"
-                                                                     if c.factor != 1 else "")))
+            a_txt, bar_txt = _apart(a, bar)
+            b_txt = _apart(b, a)[0] if c.factor == 1 else _fmt(b)
+            # a difference no larger than the seeds' sample standard deviation decides nothing
+            spread = max(sd_a or 0.0, (sd_b or 0.0) * c.factor)
+            within = spread > 0 and abs(a - bar) <= spread
+            checks.append((ok, within, f"{where}{a_txt} vs {b_txt}" + (f" x {c.factor:g} = {bar_txt}"
+                                                                     if c.factor != 1 else "")
+                           + (" (within the seeds' spread)" if within else "")))
         if not checks:
             lines.append(f"- {c.text}: **not measured** (no results for {c.variant} and {c.than})")
             continue
-        verdict = "holds" if all(ok for ok, _ in checks) else "does not hold" if not any(ok for ok, _ in checks) \
-            else "holds only in part"
+        verdict = "holds" if all(ok for ok, _, _ in checks) else "does not hold" \
+            if not any(ok for ok, _, _ in checks) else "holds only in part"
+        if verdict == "holds" and any(w for _, w, _ in checks):
+            verdict = "holds, within the seeds' spread" if all(w for _, w, _ in checks) else \
+                "holds, in part within the seeds' spread"
         lines.append(f"- {c.text} ({c.metric}, {c.variant} vs {c.than}): **{verdict}**; "
-                     + "; ".join(("" if ok else "not met at ") + text for ok, text in checks) + ".")
+                     + "; ".join(("" if ok else "not met at ") + text for ok, _, text in checks) + ".")
     return lines
 
 

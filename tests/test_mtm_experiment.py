@@ -323,6 +323,14 @@ def _recipe_tables() -> dict:
             "variant": [{"name": "a"}, {"name": "cv", "model": "cv"}]}
 
 
+def test_claim_values_that_round_alike_get_the_digits_that_tell_them_apart() -> None:
+    from mtm.report import _apart
+
+    assert _apart(0.05712, 0.05731) == ("0.0571", "0.0573")
+    assert _apart(124.41, 124.44) == ("124.41", "124.44")
+    assert _apart(0.5, 0.7) == ("0.500", "0.700") and _apart(0.5, 0.5) == ("0.500", "0.500")
+
+
 def test_report_tables_spread_floor_references_and_claims(tmp_path: Path) -> None:
     runs = tmp_path / "runs"
 
@@ -345,9 +353,11 @@ def test_report_tables_spread_floor_references_and_claims(tmp_path: Path) -> Non
     assert "| a | 20 | 0, 1 | 0.800 ± 0.141 | 1.500 ± 0.141 | 0.889 | 10 | 0.50 |" in md
     assert "| cv (floor) | - | - | 0.900 | 1.800 | 1.000 | - | - |" in md
     assert "| *paper* |  |  | 0.500 | - |" in md and "*paper*: somewhere" in md
+    # N = 20: 0.1 ahead, with a sample standard deviation of 0.141 over the seeds: a difference that decides nothing
     assert "- a beats cv (ade, a vs cv): **holds only in part**; not met at N = 10: 1.100 vs 0.900; N = 20: 0.800 " \
-           "vs 0.900." in md
-    assert "- a beats cv from 20 (ade, a vs cv): **holds**; N = 20: 0.800 vs 0.900." in md
+           "vs 0.900 (within the seeds' spread)." in md
+    assert "- a beats cv from 20 (ade, a vs cv): **holds, within the seeds' spread**; N = 20: 0.800 vs 0.900 " \
+           "(within the seeds' spread)." in md
     assert png.name == "e.t.png" and png.read_bytes()[:8] == PNG
     (runs / "e.t.a.n10.s0" / "result.json").write_text("{not json")
     line = _one_line_error(_invoke("report", runs, "--out", tmp_path / "rep2"))
