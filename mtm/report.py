@@ -60,16 +60,20 @@ def _stats(values: Sequence[float]) -> tuple[float | None, float | None]:
     return mean, sd
 
 
+def _decimals(v: float) -> int:
+    return 1 if abs(v) >= 10 else 3
+
+
 def _fmt(v: float | None, sd: float | None = None) -> str:
     if v is None:
         return "-"
-    f = (lambda x: f"{x:.1f}") if abs(v) >= 10 else (lambda x: f"{x:.3f}")
-    return f(v) + (f" ± {f(sd)}" if sd is not None else "")
+    d = _decimals(v)
+    return f"{v:.{d}f}" + (f" ± {sd:.{d}f}" if sd is not None else "")
 
 
 def _apart(a: float, b: float) -> tuple[str, str]:
     """``a`` and ``b`` as :func:`_fmt` writes them, with more decimals (up to 6) where those would look alike."""
-    decimals = 1 if abs(a) >= 10 else 3
+    decimals = _decimals(a)
     while decimals < 6 and f"{a:.{decimals}f}" == f"{b:.{decimals}f}" and a != b:
         decimals += 1
     return f"{a:.{decimals}f}", f"{b:.{decimals}f}"
@@ -168,7 +172,7 @@ def _claims(g: Group) -> list[str]:
             bar = b * c.factor
             # two values that round alike are shown with more digits, so the verdict is visible in the text
             a_txt, bar_txt = _apart(a, bar)
-            b_txt = _apart(b, a)[0] if c.factor == 1 else _fmt(b)
+            b_txt = bar_txt if c.factor == 1 else _fmt(b)
             # a difference no larger than the seeds' sample standard deviation decides nothing
             spread = max(sd_a or 0.0, (sd_b or 0.0) * c.factor)
             within = spread > 0 and abs(a - bar) <= spread

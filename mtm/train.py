@@ -107,8 +107,8 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
             averaged = cfg.train.init_heads == "mode_mean" and mode_mean_head(init_ck["model"], model.state_dict())
             log(f"init from {init}: {len(missing)} missing keys{': ' + ', '.join(missing) if missing else ''}; "
                 f"{len(unexpected)} unexpected keys{': ' + ', '.join(unexpected) if unexpected else ''}"
-                + ("; traj_head: the mean of the checkpoint's "
-                   f"{init_ck['model']['traj_head.weight'].shape[0] // 2} modes" if averaged else ""))
+                + (f"; traj_head: the mean of the checkpoint's {init_ck['config']['model']['k_modes']} modes"
+                   if averaged else ""))
     run = _Run(cfg, model, _TrainData.open(data, cfg, datasets, setting, verify), out, (rank, world, device),
                max_steps, ck, datasets, setting)
     if rank == 0:
