@@ -220,7 +220,7 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, datasets, inp
         if as_json:
             continue  # stdout is the JSON object only
         line = f"{src.name}: samples {r['samples']}  k {r.get('k')}"
-        for key in ("ade", "fde", "min_ade", "min_fde"):
+        for key in ("ade", "fde", "min_ade", "min_fde") + (("mean_ade", "mean_fde") if (r.get("k") or 1) > 1 else ()):
             if r.get(key) is not None:
                 line += f"  {key} {r[key]:.4f}"
         if r.get("mpjpe_ms"):

@@ -1,5 +1,5 @@
 """Evaluation metrics on the ego: ADE/FDE of the best-scored mode, minADE/minFDE over K (FDE chosen independently,
-as LED), per-horizon values, and MPJPE (mm) at given milliseconds.
+as LED), ADE/FDE of the mean of the modes, per-horizon values, and MPJPE (mm) at given milliseconds.
 
 MPJPE comes in two frames. ``mpjpe``/``mpjpe_ms`` is the pose-forecasting protocol's local error on the datasets
 that have one (:data:`POSE_PROTOCOLS`: Human3.6M, AMASS, 3DPW, as History Repeats Itself scores them): the global
@@ -20,8 +20,9 @@ from torch import Tensor
 
 LED_UNITS = (1 / 0.3048) * (28 / 94)  # metres -> LED's "metres" (feet x 28/94), NBA protocol
 DEFAULT_MPJPE_MS = (160, 400, 720, 1000)
-# min_fde picks its mode independently (LED); fde_of_min_ade is the FDE of the min-ADE mode (Trajnet++ Top-k)
-TRAJ_KEYS = ("ade", "fde", "min_ade", "min_fde", "fde_of_min_ade")
+# min_fde picks its mode independently (LED); fde_of_min_ade is the FDE of the min-ADE mode (Trajnet++ Top-k);
+# mean_ade / mean_fde score the mean of the K modes as one deterministic prediction (for K = 1, ade and fde)
+TRAJ_KEYS = ("ade", "fde", "min_ade", "min_fde", "fde_of_min_ade", "mean_ade", "mean_fde")
 POSE_KEYS = ("mpjpe", "mpjpe_world")  # each also per horizon, as <key>_ms
 
 
@@ -100,18 +101,22 @@ class MetricAccumulator:
         groups (B,) integer labels to also report trajectory metrics per group."""
         self.k = traj.shape[2]
         err = torch.linalg.vector_norm(traj - y[:, :, None], dim=-1).double() * self.scale  # (B, Tp, K)
+        err_mean = torch.linalg.vector_norm(traj.mean(2) - y, dim=-1).double() * self.scale  # (B, Tp)
         has = ok.any(1)
         if groups is not None:
             self.groups.extend(np.asarray(groups)[has.cpu().numpy()].tolist())
-        err, okk, sc = err[has], ok[has], scores[has]
+        err, err_mean, okk, sc = err[has], err_mean[has, :, None], ok[has], scores[has]
         best = sc.argmax(1)
         nan = torch.tensor(float("nan"), dtype=err.dtype)
         self._add("samples", torch.ones(err.shape[0]))
         for name, n in [("", self.Tp)] + [(f"{h:g}", n) for h, n in self.horizons.items()]:
-            e, o = err[:, :n], okk[:, :n, None].double()
-            ade_k = (e * o).sum(1) / o.sum(1)  # (B, K), NaN if no valid frame in the horizon
+            o = okk[:, :n, None].double()
+            e, e_mean = err[:, :n], err_mean[:, :n]  # (B, n, K), (B, n, 1)
+            ade_k, ade_mean = (e * o).sum(1) / o.sum(1), (e_mean * o).sum(1) / o.sum(1)  # NaN: no valid frame
             last = torch.where(okk[:, n - 1, None], e[:, n - 1], nan)  # (B, K)
             pre = f"{name}/" if name else ""
+            self._add(pre + "mean_ade", ade_mean[:, 0])
+            self._add(pre + "mean_fde", torch.where(okk[:, n - 1], e_mean[:, n - 1, 0], nan))
             self._add(pre + "ade", ade_k.gather(1, best[:, None])[:, 0])
             self._add(pre + "fde", last.gather(1, best[:, None])[:, 0])
             self._add(pre + "min_ade", ade_k.min(1).values)

@@ -33,8 +33,10 @@ def test_metrics_hand_computed() -> None:
     assert r["ade"] == pytest.approx(1.25) and r["fde"] == pytest.approx(0.5)
     assert r["min_ade"] == pytest.approx(0.5) and r["min_fde"] == pytest.approx(0.5)  # FDE chosen independently
     assert r["fde_of_min_ade"] == pytest.approx(1.0)  # Trajnet++ Top-k: the FDE of the min-ADE mode (mode 0)
+    # the mean of the modes: (1, 1) and (2, 0.75): errors 1 and 0.75
+    assert r["mean_ade"] == pytest.approx(0.875) and r["mean_fde"] == pytest.approx(0.75)
     assert r["per_horizon"]["1"] == pytest.approx({"ade": 2.0, "fde": 2.0, "min_ade": 0.0, "min_fde": 0.0,
-                                                   "fde_of_min_ade": 0.0})
+                                                   "fde_of_min_ade": 0.0, "mean_ade": 1.0, "mean_fde": 1.0})
     assert r["samples"] == 1 and r["k"] == 2
     # pose: one frame at 160 ms (25 fps -> frame 3), error 10 mm on one of two valid joints
     acc = MetricAccumulator(fps=25.0, pred_frames=4, pose_pred_frames=4, mpjpe_ms=[160])

@@ -140,6 +140,7 @@ def test_cli_train_then_eval(trajnet_out: Path, tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     obj = json.loads(res.read_text())
     assert obj["k"] == 6 and obj["samples"] > 0 and obj["min_ade"] <= obj["ade"] + 1e-9
+    assert obj["mean_ade"] > 0 and obj["mean_fde"] > 0 and "mean_ade" in r.output  # K > 1: the mean of the modes too
     pred = tmp_path / "p.parquet"
     r = CliRunner().invoke(main, ["predict", "--checkpoint", str(run / "best.pt"), "--data", data, "--out", str(pred)])
     assert r.exit_code == 0, r.output

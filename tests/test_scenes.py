@@ -122,7 +122,7 @@ def test_metrics_by_group_hand_computed():
     r = acc.result()
     assert r["ade"] == pytest.approx((1 + 2 + 3.5) / 3)
     assert r["by_group"]["3"] == {"samples": 2, "ade": 1.5, "fde": 1.5, "min_ade": 1.5, "min_fde": 1.5,
-                                  "fde_of_min_ade": 1.5}
+                                  "fde_of_min_ade": 1.5, "mean_ade": 1.5, "mean_fde": 1.5}
     assert r["by_group"]["2"]["ade"] == 3.5 and r["by_group"]["2"]["fde"] == 4.0
 
 
