@@ -100,23 +100,24 @@ class MetricAccumulator:
         """traj (B,Tp,K,2), scores (B,K), y (B,Tp,2), ok (B,Tp); pose (B,Tpp,J,3) with y_pose, pose_ok (B,Tpp,J);
         groups (B,) integer labels to also report trajectory metrics per group."""
         self.k = traj.shape[2]
-        err = torch.linalg.vector_norm(traj - y[:, :, None], dim=-1).double() * self.scale  # (B, Tp, K)
-        err_mean = torch.linalg.vector_norm(traj.mean(2) - y, dim=-1).double() * self.scale  # (B, Tp)
+        # the K modes, then their mean as one more trajectory, scored alike
+        paths = torch.cat([traj, traj.mean(2, keepdim=True)], 2)  # (B, Tp, K + 1, 2)
+        err = torch.linalg.vector_norm(paths - y[:, :, None], dim=-1).double() * self.scale  # (B, Tp, K + 1)
         has = ok.any(1)
         if groups is not None:
             self.groups.extend(np.asarray(groups)[has.cpu().numpy()].tolist())
-        err, err_mean, okk, sc = err[has], err_mean[has, :, None], ok[has], scores[has]
+        err, okk, sc = err[has], ok[has], scores[has]
         best = sc.argmax(1)
         nan = torch.tensor(float("nan"), dtype=err.dtype)
         self._add("samples", torch.ones(err.shape[0]))
         for name, n in [("", self.Tp)] + [(f"{h:g}", n) for h, n in self.horizons.items()]:
-            o = okk[:, :n, None].double()
-            e, e_mean = err[:, :n], err_mean[:, :n]  # (B, n, K), (B, n, 1)
-            ade_k, ade_mean = (e * o).sum(1) / o.sum(1), (e_mean * o).sum(1) / o.sum(1)  # NaN: no valid frame
-            last = torch.where(okk[:, n - 1, None], e[:, n - 1], nan)  # (B, K)
+            e, o = err[:, :n], okk[:, :n, None].double()
+            ade_all = (e * o).sum(1) / o.sum(1)  # (B, K + 1), NaN if no valid frame in the horizon
+            last_all = torch.where(okk[:, n - 1, None], e[:, n - 1], nan)  # (B, K + 1)
+            ade_k, last = ade_all[:, :-1], last_all[:, :-1]  # (B, K): the modes
             pre = f"{name}/" if name else ""
-            self._add(pre + "mean_ade", ade_mean[:, 0])
-            self._add(pre + "mean_fde", torch.where(okk[:, n - 1], e_mean[:, n - 1, 0], nan))
+            self._add(pre + "mean_ade", ade_all[:, -1])
+            self._add(pre + "mean_fde", last_all[:, -1])
             self._add(pre + "ade", ade_k.gather(1, best[:, None])[:, 0])
             self._add(pre + "fde", last.gather(1, best[:, None])[:, 0])
             self._add(pre + "min_ade", ade_k.min(1).values)

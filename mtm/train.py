@@ -24,15 +24,7 @@ import torch.distributed as dist
 from unihumotion.cliutil import dumps, progress_bar
 from unihumotion.schema import get_schema
 
-from .checkpoint import (
-    check_state,
-    load_checkpoint,
-    load_init,
-    mode_mean_head,
-    rng_state,
-    save_atomic,
-    set_rng_state,
-)
+from .checkpoint import check_state, load_checkpoint, load_init, rng_state, save_atomic, set_rng_state
 from .config import Config, ConfigError
 from .data import BatchPlan, Source, load_batch, open_data, open_sources, subset_sources
 from .evaluate import evaluate_source, val_score
@@ -104,11 +96,11 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
     if init_ck is not None:
         missing, unexpected = load_init(model, init_ck, where=init, heads=cfg.train.init_heads)
         if rank == 0:
-            averaged = cfg.train.init_heads == "mode_mean" and mode_mean_head(init_ck["model"], model.state_dict())
+            pre_k = init_ck["config"]["model"]["k_modes"]  # a traj head of another K that loaded was averaged
+            averaged = hasattr(model, "traj_head") and pre_k != cfg.model.k_modes and "traj_head.weight" not in missing
             log(f"init from {init}: {len(missing)} missing keys{': ' + ', '.join(missing) if missing else ''}; "
                 f"{len(unexpected)} unexpected keys{': ' + ', '.join(unexpected) if unexpected else ''}"
-                + (f"; traj_head: the mean of the checkpoint's {init_ck['config']['model']['k_modes']} modes"
-                   if averaged else ""))
+                + (f"; traj_head: the mean of the checkpoint's {pre_k} modes" if averaged else ""))
     run = _Run(cfg, model, _TrainData.open(data, cfg, datasets, setting, verify), out, (rank, world, device),
                max_steps, ck, datasets, setting)
     if rank == 0:
