@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import tarfile
@@ -12,10 +13,12 @@ import pyarrow.parquet as pq
 import pytest
 
 import unihumotion
+from unihumotion import normstats
 from unihumotion.convert import convert_dataset
 from unihumotion.converters.registry import get_converter
 from unihumotion.errors import UnihumotionError
 from unihumotion.merge import merge_outputs
+from unihumotion.normstats import Accumulator, split_stats
 from unihumotion.reformat import reformat_output
 from unihumotion.validate import validate
 
@@ -88,7 +91,23 @@ def test_chunks_written_in_workers_give_the_same_bytes_for_any_worker_count(tmp_
     assert manifests[1]["shards"] == manifests[2]["shards"] == manifests[3]["shards"]
     whole, chunked = unihumotion.open(tmp_path / "whole"), unihumotion.open(tmp_path / "w2")
     assert chunked.tracks().equals(whole.tracks())
-    assert chunked.manifest.datasets == whole.manifest.datasets
+    a, b = chunked.manifest.datasets["trajnetpp"], whole.manifest.datasets["trajnetpp"]
+    assert dataclasses.replace(a, stats={}) == dataclasses.replace(b, stats={})
+    # the statistics are summed where each chunk is converted, in blocks of rows that start again at each chunk,
+    # and merged in the order of the chunks: those of each chunk's part, merged, and the one-chunk run's to
+    # float64 rounding; a one-chunk run's are those of its shards
+    shards = {d: [ds._shard_path(s) for s in ds.manifest.shards_of("tracks", "trajnetpp", "train")]
+              for d, ds in (("whole", whole), ("chunked", chunked))}
+    assert b.stats["train"] == split_stats(shards["whole"])
+    merged = Accumulator()
+    for path in shards["chunked"]:
+        acc = Accumulator()
+        for t in normstats._batches(path, acc.names):
+            acc.add_table(t)
+        merged.merge(acc.finish())
+    assert a.stats["train"] == merged.result()
+    for k in ("count", "mean", "std", "min", "max"):
+        np.testing.assert_allclose(a.stats["train"]["traj"][k], b.stats["train"]["traj"][k], rtol=1e-12)
     assert tree_bytes(tmp_path / "w2" / "windows") == tree_bytes(tmp_path / "whole" / "windows")
     assert validate(tmp_path / "w2").ok
 

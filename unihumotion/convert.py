@@ -29,7 +29,7 @@ from .converters.base import SYNTH_MARKER, Converter, SequenceRef
 from .converters.registry import get_converter
 from .errors import UnihumotionError
 from .manifest import DatasetEntry, Manifest
-from .normstats import split_stats
+from .normstats import Accumulator
 from .outfiles import write_windows, written_entry
 from .paths import check_sequence_name, inside
 from .rawio import file_kind
@@ -94,7 +94,7 @@ def convert_dataset(dataset: str, raw: str | Path, out: str | Path, opts: Conver
         manifest = _manifest_without(out, stage, dataset, opts.overwrite)
         collected = _convert_sequences(plan, stage, opts)
         _write_indexes(stage, manifest, plan, collected, opts.fmt)
-        entry = _dataset_entry(plan, collected, opts, stage)
+        entry = _dataset_entry(plan, collected, opts)
         manifest.datasets[dataset] = entry
         manifest.save(stage)
     return entry
@@ -250,7 +250,8 @@ def _manifest_without(out: Path, stage: Path, dataset: str, overwrite: bool) -> 
 @dataclass
 class _Collected:
     """What the converted chunks add up to: the track parts per split (renamed ``part-NNNNN`` in the order of the
-    chunks), the window and scene tables per (split, setting), and the counts of the manifest entry."""
+    chunks), the window and scene tables per (split, setting), the counts of the manifest entry, and the
+    normalisation statistics per split (the chunks' merged in their order)."""
 
     stage: Path
     dataset: str
@@ -263,6 +264,7 @@ class _Collected:
     counts: dict[str, dict[str, int]] = field(default_factory=lambda: {"sequences": {}, "agents": {}, "frames": {}})
     source_rates: set[float] = field(default_factory=set)
     sources: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    stats: dict[str, Accumulator] = field(default_factory=dict)
 
     def add(self, c: Converted) -> None:
         self.source_rates.update(c.source_fps)
@@ -279,6 +281,8 @@ class _Collected:
             parts.append((final, rows))
         for what in ("sequences", "agents", "frames"):
             self.counts[what][sp] = self.counts[what].get(sp, 0) + getattr(c, what)
+        if c.stats is not None:
+            self.stats.setdefault(sp, Accumulator()).merge(c.stats)
         for fs, ws, ss in zip(self.settings, c.windows, c.scenes):
             self.windows.setdefault((sp, fs.name), []).extend(ws)
             if ss:
@@ -316,9 +320,9 @@ def _write_indexes(stage: Path, manifest: Manifest, plan: ConversionPlan, collec
         manifest.frame_settings[fs.name] = fs.to_dict()
 
 
-def _dataset_entry(plan: ConversionPlan, collected: _Collected, opts: ConvertOptions, stage: Path) -> DatasetEntry:
+def _dataset_entry(plan: ConversionPlan, collected: _Collected, opts: ConvertOptions) -> DatasetEntry:
     """The manifest entry of the converted dataset; the converter is recorded by its registry name, its dataset card
-    copied, and the normalisation statistics of each split computed from the shards written to ``stage``."""
+    copied, and the normalisation statistics of each split (computed where its chunks were converted)."""
     slice_info = {"num_shards": opts.num_shards, "shard_index": opts.shard_index} if opts.num_shards > 1 else {}
     left_out = {"source_scenes_left_out": collected.scenes_left_out} if collected.scenes_left_out else {}
     return DatasetEntry(
@@ -338,7 +342,7 @@ def _dataset_entry(plan: ConversionPlan, collected: _Collected, opts: ConvertOpt
         format=opts.fmt,
         sources={sp: dict(sorted(seqs.items())) for sp, seqs in sorted(collected.sources.items())},
         card=plan.conv.card.to_dict() if plan.conv.card is not None else {},
-        stats={sp: split_stats(stage / rel for rel, _ in parts) for sp, parts in sorted(collected.shards.items())},
+        stats={sp: collected.stats[sp].result() for sp in sorted(collected.shards)},
     )
 
 

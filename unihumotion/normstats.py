@@ -2,17 +2,20 @@
 max of every component over the valid values (rows that have the modality; a NaN joint inside a present pose is
 left out), as LeRobot keeps them in ``stats.json``.
 
-They are computed at conversion from the shards written (:func:`split_stats`) and stored in the manifest
+They are computed at conversion from the rows written, chunk by chunk where each chunk is converted (in a worker
+with ``--workers``; :class:`Accumulator`), and stored in the manifest
 (``datasets.NAME.stats.SPLIT.MODALITY``: lists of one value per component, the modality's shape flattened
 row-major as the shards store it, null where a component has no valid value). The slices of a sharded conversion
 are combined (:func:`combine`), and :meth:`unihumotion.reader.UnifiedDataset.normalisation` reads them back.
 ``std`` is the population standard deviation. The sums are float64 over fixed blocks of rows, combined with
-Chan's update: the same rows in the same order give the same bytes whatever the shards (1 or 3 workers); the
-slices combined by merge agree with one conversion to float64 rounding.
+Chan's update: the same rows in the same chunks give the same bytes whatever the shards (1 or 3 workers);
+:func:`split_stats` computes them from shards already written, and the slices combined by merge agree with one
+conversion to float64 rounding.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -76,41 +79,83 @@ def _batches(path: Path, modalities: list[str]) -> Iterable[pa.Table]:
         yield read_track_shard(path, modalities)
 
 
-def _blocks(paths: Iterable[Path], modalities: list[str]) -> Iterable[pa.Table]:
-    """The rows of all ``paths`` in order, in blocks of exactly :data:`_BATCH` rows (the last one shorter): the
-    blocks, and so the float sums, do not depend on how the rows are split into shards (1 or 3 workers)."""
-    pending: list[pa.Table] = []
-    held = 0
-    for path in paths:
-        for t in _batches(Path(path), modalities):
-            pending.append(t)
-            held += t.num_rows
-            while held >= _BATCH:
-                whole = pa.concat_tables(pending)
-                yield whole.slice(0, _BATCH)
-                rest = whole.slice(_BATCH)
-                pending, held = [rest], rest.num_rows
-    if held:
-        yield pa.concat_tables(pending)
+class Accumulator:
+    """The statistics of one split's rows, fed in order: tables (:meth:`add_table`), cut into blocks of exactly
+    :data:`_BATCH` rows (the last one shorter, at :meth:`finish`), or the finished accumulators of the split's
+    following rows (:meth:`merge`). A conversion feeds each chunk's rows to its own accumulator, where the chunk is
+    converted, and merges the chunks' accumulators in the order of the chunks: the chunks do not depend on the
+    number of workers, so neither do the blocks nor the float sums. One chunk gives the same bytes as one
+    accumulator fed every row, and :func:`split_stats` feeds the rows of the shards it is given."""
+
+    def __init__(self, modalities: Iterable[str] | None = None):
+        self.schema = get_schema()
+        self.names = list(modalities) if modalities is not None else list(self.schema.modalities)
+        self.accs: dict[str, _Acc] = {}
+        self._pending: list[pa.Table] = []
+        self._held = 0
+
+    def __getstate__(self) -> dict[str, Any]:  # sent back from a worker: the schema is the worker's too
+        return {"names": self.names, "accs": self.accs, "pending": self._pending, "held": self._held}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.schema, self.names, self.accs = get_schema(), state["names"], state["accs"]
+        self._pending, self._held = state["pending"], state["held"]
+
+    def add_table(self, table: pa.Table) -> None:
+        """The next rows of the split (a table holding at least the modalities' columns)."""
+        if not table.num_rows:
+            return
+        self._pending.append(table.select(self.names))
+        self._held += table.num_rows
+        while self._held >= _BATCH:
+            whole = pa.concat_tables(self._pending)
+            self._add_block(whole.slice(0, _BATCH))
+            rest = whole.slice(_BATCH)
+            self._pending, self._held = [rest], rest.num_rows
+
+    def finish(self) -> Accumulator:
+        """The last, shorter block added; returns self."""
+        if self._held:
+            self._add_block(pa.concat_tables(self._pending))
+        self._pending, self._held = [], 0
+        return self
+
+    def merge(self, other: Accumulator) -> None:
+        """Add the finished statistics of the rows that follow those added so far."""
+        for m in self.names:
+            if m not in other.accs:
+                continue
+            o = other.accs[m]
+            if m in self.accs:
+                self.accs[m].add_parts(o.n, o.mean, o.m2, o.lo, o.hi)
+            else:
+                self.accs[m] = copy.copy(o)  # (add_parts replaces the arrays, never writes into them)
+
+    def _add_block(self, block: pa.Table) -> None:
+        for m in self.names:
+            col = block.column(m)
+            if col.null_count == len(col):
+                continue
+            col = col.combine_chunks()
+            if col.null_count:
+                col = col.drop_null()
+            size = int(np.prod(self.schema.modalities[m].shape))
+            values = col.flatten().to_numpy(zero_copy_only=False).reshape(-1, size)
+            self.accs.setdefault(m, _Acc(size)).add(values)
+
+    def result(self) -> dict[str, dict[str, list]]:
+        """The stored statistics (:func:`split_stats`'s layout); a modality no row has is left out."""
+        return {m: self.accs[m].result() for m in self.names if m in self.accs}
 
 
 def split_stats(paths: Iterable[Path], modalities: Iterable[str] | None = None) -> dict[str, dict[str, list]]:
-    """Statistics of each modality over the track shards ``paths`` of one split; a modality no row has is left
-    out."""
-    schema = get_schema()
-    names = list(modalities) if modalities is not None else list(schema.modalities)
-    accs: dict[str, _Acc] = {}
-    for block in _blocks(paths, names):
-        for m in names:
-            col = block.column(m).combine_chunks()
-            if col.null_count == len(col):
-                continue
-            if col.null_count:
-                col = col.drop_null()
-            size = int(np.prod(schema.modalities[m].shape))
-            values = col.flatten().to_numpy(zero_copy_only=False).reshape(-1, size)
-            accs.setdefault(m, _Acc(size)).add(values)
-    return {m: accs[m].result() for m in names if m in accs}
+    """Statistics of each modality over the track shards ``paths`` of one split, their rows in blocks of
+    :data:`_BATCH` (:class:`Accumulator`); a modality no row has is left out."""
+    acc = Accumulator(modalities)
+    for path in paths:
+        for t in _batches(Path(path), acc.names):
+            acc.add_table(t)
+    return acc.finish().result()
 
 
 def combine(a: dict[str, dict[str, list]], b: dict[str, dict[str, list]]) -> dict[str, dict[str, list]]:
@@ -163,4 +208,4 @@ def check_stats(value: Any) -> bool:
     return True
 
 
-__all__ = ["KEYS", "as_arrays", "check_stats", "combine", "split_stats"]
+__all__ = ["KEYS", "Accumulator", "as_arrays", "check_stats", "combine", "split_stats"]

@@ -3,7 +3,8 @@
 The sequence list is cut into chunks (:func:`chunks`: consecutive sequences of one split, about a sixteenth of
 the raw bytes each), and each chunk is converted where it runs (:func:`convert_chunk`): its sequences are read by
 the converter, resampled into track tables and indexed into windows (and the source's own scenes) for every frame
-setting, and its track rows are written into the chunk's own shard parts. Consecutive sequences of one raw file
+setting, and its track rows are written into the chunk's own shard parts, their normalisation statistics
+computed on the way. Consecutive sequences of one raw file
 are handled as one batch inside a chunk (:func:`batches`: one table and one window index for many short
 sequences, as NBA's 30-frame samples are). :func:`converted` yields the chunks in the order of the sequence list
 whatever the number of workers, and the chunks depend only on the sequences and the raw files' sizes, so the
@@ -27,6 +28,7 @@ import pyarrow as pa
 from .converters.base import Converter, SequenceRef
 from .converters.registry import get_converter
 from .errors import UnihumotionError
+from .normstats import Accumulator
 from .schema import FrameSetting
 from .sequence import Sequence
 from .shards import TrackShardWriter
@@ -163,7 +165,8 @@ def sequence_source(raw: Path, seq: Sequence) -> tuple[str, dict[str, Any]]:
 class Converted(NamedTuple):
     """One chunk, converted: its track parts (paths relative to the stage, rows), the manifest counts, the window
     tables per frame setting and the source's scenes per setting (one table per batch), the source scenes left out,
-    the source rates, and how many sequences it had."""
+    the source rates, how many sequences it had, their manifest ``sources`` entries, and the normalisation
+    statistics of its track rows (finished: the main process merges them in the order of the chunks)."""
 
     split: str
     parts: list[tuple[str, int]]
@@ -176,6 +179,7 @@ class Converted(NamedTuple):
     source_fps: tuple[float, ...]
     refs: int
     sources: tuple[tuple[str, dict[str, Any]], ...] = ()
+    stats: Accumulator | None = None
 
 
 def convert_chunk(conv: Converter, refs: list[SequenceRef], job: Job, chunk: int,
@@ -189,6 +193,7 @@ def convert_chunk(conv: Converter, refs: list[SequenceRef], job: Job, chunk: int
     sequences = agents = frames = left_out = 0
     rates: list[float] = []
     sources: list[tuple[str, dict[str, Any]]] = []
+    stats = Accumulator()
     try:
         for batch in batches(refs):
             p = process(conv, batch, job)
@@ -202,6 +207,7 @@ def convert_chunk(conv: Converter, refs: list[SequenceRef], job: Job, chunk: int
             for lo, n in zip(starts, p.lengths):
                 if n:
                     writer.write(p.table.slice(int(lo), n))
+            stats.add_table(p.table)  # the rows just written, in order
             agent = p.table.column("agent").to_numpy()
             new_agent = np.concatenate([[True], agent[1:] != agent[:-1]])
             new_agent[starts[np.asarray(p.lengths) > 0]] = True  # (sorted by agent within each sequence)
@@ -217,7 +223,7 @@ def convert_chunk(conv: Converter, refs: list[SequenceRef], job: Job, chunk: int
     finally:
         parts = writer.close()
     return Converted(split, parts, sequences, agents, frames, windows, scenes, left_out, tuple(rates), len(refs),
-                     tuple(sources))
+                     tuple(sources), stats.finish())
 
 
 def converted(conv: Converter, raw: Path, options: dict[str, Any], refs: list[SequenceRef], job: Job,
