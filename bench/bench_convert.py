@@ -1,18 +1,27 @@
 """Conversion and loading benchmarks (results in docs/benchmarks.md). Not a test: run it by hand.
 
     python bench/bench_convert.py [--quick] [--repeats 3] [--only trajnetpp,jta,...] [--floors]
-                                  [--workers-only trajnetpp,jta]
+                                  [--workers-only trajnetpp,jta [--json results/bench/convert-workers.json]
+                                   [--wait-load 0.5] [--note TEXT]]
 
 Every figure is a whole process (wall time, CPU time and peak RSS) measured in the same run as its baseline, runs
 alternating A B A B; ratios are taken pair by pair and their median reported, because these machines are noisy.
 ``--floors`` runs only the floors of issue 12: Trajnet++ and ETH/UCY at 1 M rows in two shapes against a stdlib
 parse plus a pyarrow write of the same rows (``bench/floors.py parse-write``), and NBA against its parse.
+
+``--workers-only`` with ``--json`` appends one run to the JSON's ``runs`` (each run: its pairs, the 1-minute load
+average before each command, the medians, min and max, the date and ``--note``), so several separate runs of the
+same command stay side by side. ``--wait-load L`` waits, before the run, until the 1-minute load average is below
+L (polled every 20 s, at most 15 minutes; the wait is recorded).
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
+import os
+import platform
 import shutil
 import statistics
 import subprocess
@@ -169,18 +178,69 @@ def bench_floors(repeats: int) -> dict:
     return res
 
 
+def load1() -> float:
+    """The 1-minute load average."""
+    return os.getloadavg()[0]
+
+
+def wait_for_load(limit: float, poll_s: float = 20, most_s: float = 900) -> dict:
+    """Wait until the 1-minute load average is below ``limit`` (polled every ``poll_s``, at most ``most_s``)."""
+    t0 = time.monotonic()
+    while load1() >= limit and time.monotonic() - t0 < most_s:
+        print(f"load {load1():.2f} >= {limit}: waiting ...", file=sys.stderr)
+        time.sleep(poll_s)
+    return {"limit": limit, "waited_s": round(time.monotonic() - t0, 1), "load_at_start": load1(),
+            "reached": load1() < limit}
+
+
 def bench_workers(names: list[str], repeats: int) -> dict:
-    """--workers 2 against --workers 1 on the large synthetic sets."""
+    """--workers 2 against --workers 1 on the large synthetic sets, pair by pair (``pairs``: each command's
+    wall and CPU seconds, the load before it, and the pair's speed-up, --workers 1 wall / --workers 2 wall)."""
     res = {}
     for name in names:
         raw = synth(name, WORK / f"raw-{name}-large", **CASES[name][1])
         out = WORK / f"out-{name}-workers"
         opts = options_for(name, raw)
-        res[name] = paired(cli("convert", name, str(raw), str(out), "--quiet", "--workers", "2", *opts),
-                           cli("convert", name, str(raw), str(out), "--quiet", *opts), repeats,
-                           before=lambda out=out: shutil.rmtree(out, ignore_errors=True))
+        pairs: list[dict] = []
+        loads: list[float] = []
+
+        def before(out=out):
+            shutil.rmtree(out, ignore_errors=True)
+            loads.append(load1())
+
+        two = cli("convert", name, str(raw), str(out), "--quiet", "--workers", "2", *opts)
+        one = cli("convert", name, str(raw), str(out), "--quiet", *opts)
+        ra, rb = [], []
+        for _ in range(repeats):  # as paired(), keeping every pair
+            for cmd, acc in ((two, ra), (one, rb)):
+                before()
+                acc.append(measure(cmd))
         shutil.rmtree(out, ignore_errors=True)
+        for i, (a, b) in enumerate(zip(ra, rb)):
+            pairs.append({"workers2_wall_s": a["wall_s"], "workers1_wall_s": b["wall_s"],
+                          "workers2_cpu_s": a["cpu_s"], "workers1_cpu_s": b["cpu_s"],
+                          "load_before": [loads[2 * i], loads[2 * i + 1]], "speedup": b["wall_s"] / a["wall_s"]})
+        speedups = [p["speedup"] for p in pairs]
+        res[name] = {
+            "a_wall_s": statistics.median(x["wall_s"] for x in ra), "b_wall_s": statistics.median(y["wall_s"] for y in rb),
+            "a_cpu_s": statistics.median(x["cpu_s"] for x in ra), "b_cpu_s": statistics.median(y["cpu_s"] for y in rb),
+            "ratio": statistics.median(x["wall_s"] / y["wall_s"] for x, y in zip(ra, rb)),
+            "cpu_ratio": statistics.median(x["cpu_s"] / y["cpu_s"] for x, y in zip(ra, rb)), "repeats": repeats,
+            "speedup_median": statistics.median(speedups), "speedup_min": min(speedups),
+            "speedup_max": max(speedups), "load_max": max(loads), "pairs": pairs}
     return res
+
+
+def record_run(path: Path, workers: dict, wait: dict | None, note: str, repeats: int) -> None:
+    """Append this run to the JSON at ``path`` (its ``runs``)."""
+    doc = json.loads(path.read_text()) if path.exists() else {
+        "command": "OMP_NUM_THREADS=1 bench/bench_convert.py --workers-only NAME --json PATH", "runs": []}
+    doc["runs"].append({"date": datetime.datetime.now().isoformat(timespec="seconds"), "note": note,
+                        "machine": f"{os.cpu_count()} CPUs, {platform.machine()}, {platform.system()}",
+                        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"), "repeats": repeats,
+                        "wait_for_load": wait, "datasets": workers})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=1) + "\n")
 
 
 def bench_windows(repeats: int) -> dict:
@@ -215,11 +275,21 @@ def main() -> None:
     ap.add_argument("--only", default=",".join(CASES))
     ap.add_argument("--floors", action="store_true", help="only the floors of issue 12 (and NBA against its parse)")
     ap.add_argument("--workers-only", default="", metavar="NAME,...", help="only --workers 2 against 1 on these")
+    ap.add_argument("--json", type=Path, default=None, help="with --workers-only: append this run to this JSON")
+    ap.add_argument("--wait-load", type=float, default=None, metavar="L",
+                    help="with --workers-only: first wait until the 1-minute load average is below L")
+    ap.add_argument("--note", default="", help="with --json: a note on the machine's state, kept with the run")
     args = ap.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
     if args.workers_only:
-        results = {"datasets": {}, "workers": bench_workers(args.workers_only.split(","), args.repeats)}
+        names = args.workers_only.split(",")
+        for name in names:  # synthesized before the wait, not inside the run
+            synth(name, WORK / f"raw-{name}-large", **CASES[name][1])
+        wait = wait_for_load(args.wait_load) if args.wait_load is not None else None
+        results = {"datasets": {}, "workers": bench_workers(names, args.repeats)}
         (WORK / "workers.json").write_text(json.dumps(results, indent=2))
+        if args.json:
+            record_run(args.json, results["workers"], wait, args.note, args.repeats)
         print(report(results))
         return
     if args.floors:
@@ -261,6 +331,9 @@ def report(r: dict) -> str:
     for name, w in r.get("workers", {}).items():
         lines.append(f"{name} --workers 2 vs 1: {w['a_wall_s']:.2f} s vs {w['b_wall_s']:.2f} s "
                      f"(ratio {w['ratio']:.2f}, speed-up {1 / w['ratio']:.2f}x).")
+        if "speedup_median" in w:
+            lines.append(f"  pairs: speed-up median {w['speedup_median']:.2f}x, min {w['speedup_min']:.2f}x, max "
+                         f"{w['speedup_max']:.2f}x; load before each command at most {w['load_max']:.2f}.")
     if "windows" in r:
         lines += ["", "| windows | count | windows/s (one core) |", "|---|---|---|"]
         lines += [f"| {k} | {v['windows']:,} | {v['windows_per_s']:,.0f} |" for k, v in r["windows"].items()]

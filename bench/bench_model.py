@@ -92,8 +92,8 @@ def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batc
 
     from mtm.config import load_config
     from mtm.data import prepare
-    from mtm.losses import compute_loss
     from mtm.model import MultiTransmotion
+    from mtm.model.losses import compute_loss
     from mtm.synthetic import FakeWindowSet
 
     torch.set_num_threads(1 if not train else threads)
@@ -157,7 +157,7 @@ def time_steps(model: Any, forward_loss: Any, infer: Any, cfg: Any, train: bool,
     opt = torch.optim.Adam(model.parameters(), lr=cfg.train.lr)
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-    def step() -> tuple[float, float]:  # as mtm.train takes one (less the data loading)
+    def step() -> tuple[float, float]:  # as mtm.training takes one (less the data loading)
         t, c = time.perf_counter(), time.process_time()
         if train:
             model.train()

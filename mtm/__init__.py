@@ -1,5 +1,5 @@
 """Multi-Transmotion: a pre-trained transformer for multimodal human motion prediction."""
 
-from .api import Prediction, Predictor, load
+from .inference.api import Prediction, Predictor, load
 
 __all__ = ["Prediction", "Predictor", "load"]

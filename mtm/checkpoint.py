@@ -15,7 +15,6 @@ import io
 import pickle
 import random
 import warnings
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,15 +23,12 @@ import torch
 
 from unihumotion.schema import get_schema
 
-from .config import Config, ConfigError
-from .model import MultiTransmotion
+from .config import ConfigError
 from .outputs import write_bytes_atomic
 from .shipped import checkpoint_path
-from .sizing import build_model, expected_state, parameter_lower_bound
 
 FOOTER_MAGIC = b"\nmtm-checkpoint sha256 "
 FOOTER_LEN = len(FOOTER_MAGIC) + 64 + 1
-HEADS = ("traj_head.", "score_head.", "pose_head.")  # may change shape between pre-training and fine-tuning
 
 
 def checkpoint_bytes(obj: dict[str, Any]) -> bytes:
@@ -84,16 +80,6 @@ def check_tensors(state: dict[str, torch.Tensor], where: str | Path) -> None:
             n = int((~torch.isfinite(v)).sum())
             raise ConfigError(f"tensor {k} holds {n:,} NaN or infinite values of {v.numel():,}: the weights are "
                               "broken (a diverged training?); refused", where)
-
-
-class _StateOnly:
-    """What :func:`check_state` reads of a model: its state dict (here the meta tensors of one not built)."""
-
-    def __init__(self, state: dict[str, torch.Tensor]):
-        self._state = state
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        return self._state
 
 
 def rng_state() -> dict[str, Any]:
@@ -155,7 +141,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return ck
 
 
-def check_state(model: MultiTransmotion, state: dict[str, torch.Tensor], where: str | Path) -> None:
+def check_state(model: torch.nn.Module, state: dict[str, torch.Tensor], where: str | Path) -> None:
     """Refuse, with one line naming the first tensor, weights that do not fit ``model`` exactly."""
     own = model.state_dict()
     counts = (f" (the config builds {sum(v.numel() for v in own.values()):,} values, the checkpoint holds "
@@ -173,70 +159,3 @@ def check_state(model: MultiTransmotion, state: dict[str, torch.Tensor], where: 
     extra = [k for k in state if k not in own]
     if extra:
         raise ConfigError(f"tensor {extra[0]} of the checkpoint is not in the model its config builds", where)
-
-
-def model_from_checkpoint(ck: dict[str, Any], where: str | Path = "checkpoint",
-                          build: Callable[[Config], torch.nn.Module] | None = None,
-                          test_mirror: bool | None = None) -> tuple[MultiTransmotion, Config]:
-    """The model a checkpoint's config builds, with its weights (strict: every tensor, every shape). ``build``
-    makes another model from the config (as :func:`mtm.train.train`'s, e.g. the LSTM baseline's). With
-    ``model.test_mirror`` (``test_mirror`` None: the checkpoint's) the model predicts with its mirror image."""
-    cfg = Config.from_dict(ck["config"], where=f"{where} config")
-    if test_mirror is not None and test_mirror != cfg.model.test_mirror:
-        cfg.model.test_mirror = test_mirror
-        cfg.validate(f"{where} config, with test_mirror = {str(test_mirror).lower()}")
-    # sized before anything is allocated: by arithmetic, then shape by shape on the meta device
-    held = sum(v.numel() for v in ck["model"].values())
-    low = parameter_lower_bound(cfg) if build is None else 0
-    if low > held:
-        raise ConfigError(f"the config asks for at least {low:,} parameters, the checkpoint holds {held:,} values: "
-                          "its config does not describe its weights", where)
-    check_state(_StateOnly(expected_state(cfg, build)), ck["model"], where)
-    model = build_model(cfg, build)  # an ensemble checkpoint: weights members.<i>.*
-    check_state(model, ck["model"], where)
-    model.load_state_dict(ck["model"])
-    if cfg.model.test_mirror:
-        from .ensemble import MirrorAverage
-
-        model = MirrorAverage(model, cfg.model.heading_frame)
-    return model, cfg
-
-
-def load_init(model: MultiTransmotion, src: str | Path | dict[str, Any],
-              where: str | Path | None = None, heads: str = "mode_mean") -> tuple[list[str], list[str]]:
-    """Load pre-trained weights (a checkpoint path, or what :func:`load_checkpoint` returned) where names and
-    shapes match; returns (missing, unexpected) keys, where a key whose shape differs counts as both. Only the
-    output heads may differ in shape (fine-tuning to another number of modes); a backbone tensor of another
-    shape is refused with one line naming it and both shapes. With ``heads = "mode_mean"`` (``train.init_heads``)
-    a one-mode trajectory head loads as the mean of the checkpoint's K modes, and is not counted as differing."""
-    where = where or (src if not isinstance(src, dict) else "--init checkpoint")
-    state = dict((load_checkpoint(src) if not isinstance(src, dict) else src)["model"])
-    own = model.state_dict()
-    if heads == "mode_mean":
-        state.update(mode_mean_head(state, own))
-    bad_shape = [k for k in own if k in state and own[k].shape != state[k].shape]
-    backbone = [k for k in bad_shape if not k.startswith(HEADS)]
-    if backbone:
-        k = backbone[0]
-        raise ConfigError(f"--init: tensor {k} has shape {tuple(state[k].shape)} in the checkpoint but "
-                          f"{tuple(own[k].shape)} in this model (only the output heads may differ)", where)
-    usable = {k: v for k, v in state.items() if k in own and k not in bad_shape}
-    if not usable:
-        raise ConfigError("--init: the checkpoint has no tensor of this model", where)
-    res = model.load_state_dict(usable, strict=False)
-    return sorted(res.missing_keys), sorted(list(res.unexpected_keys) + [f"{k} (shape)" for k in bad_shape])
-
-
-def mode_mean_head(state: dict[str, torch.Tensor], own: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """The trajectory head of ``state`` (K modes) averaged over its modes, where ``own`` has one mode; else {}.
-
-    ``traj_head`` maps each query token to K x 2 offsets (mode-major, as the model's ``view(B, Tp, K, 2)``), so
-    averaging its weight rows and biases per coordinate gives exactly the mean of the K predicted trajectories.
-    """
-    w, b = state.get("traj_head.weight"), state.get("traj_head.bias")
-    if w is None or b is None or "traj_head.weight" not in own or own["traj_head.weight"].shape[0] != 2:
-        return {}
-    if w.shape[0] == 2 or w.shape[0] % 2 or w.shape[1:] != own["traj_head.weight"].shape[1:]:
-        return {}
-    k, d = w.shape[0] // 2, w.shape[1]
-    return {"traj_head.weight": w.view(k, 2, d).mean(0), "traj_head.bias": b.view(k, 2).mean(0)}

@@ -176,9 +176,11 @@ def train_cmd(data, config, init, setting, history, future, fps, datasets, max_s
               piece_minutes, holdout, progress, as_json, quiet, verify) -> None:
     """Pre-train or fine-tune (same command; --init loads pre-trained weights)."""
     from .config import load_config
-    from .train import train
+    from .model.sizing import check_fits_memory
+    from .training import train
 
     cfg = load_config(config)
+    check_fits_memory(cfg, str(config or "the default config"))  # refused with its estimate, before any data is read
     if holdout is not None:
         cfg.train.holdout = holdout
     if (history, future, fps) != (None, None, None):  # the setting h{history}_f{future}_{fps}fps, made when loading
@@ -281,11 +283,12 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, any_setting, 
       skipped   [{source, reason}]: sources present but not scored, and datasets without the split
     With one result its keys also sit at the top level, as in the last release (deprecated: read results[0]).
     """
-    from .baselines import ConstantVelocity
-    from .checkpoint import load_checkpoint, model_from_checkpoint
+    from .checkpoint import load_checkpoint
     from .config import MODALITIES, load_config
     from .data import open_data, open_sources
-    from .evaluate import evaluate_source
+    from .evaluation.evaluate import evaluate_source
+    from .inference.loading import model_from_checkpoint
+    from .model.baselines import ConstantVelocity
     from .outputs import check_writable, write_text_atomic
 
     horizons = _ints(mpjpe_ms, "--mpjpe-ms")
@@ -393,7 +396,7 @@ def predict_cmd(checkpoint, data, split, setting, any_setting, datasets, batch_s
                 as_json, quiet, progress, verify) -> None:
     """Write predictions (world coordinates) per window, with the window ids, to a Parquet file (or Trajnet++
     ndjson files)."""
-    from .predict import predict
+    from .inference.predict import predict
 
     _check_split_setting(data, split, setting, datasets, scenes)
     n = predict(checkpoint, data, out, split=split, setting=setting, datasets=datasets, batch_size=batch_size,
@@ -433,7 +436,7 @@ def plot_cmd(checkpoint, data, split, setting, dataset, windows, baselines, scen
              verify) -> None:
     """Figures in world coordinates: every mode with its score, baselines, the ego's skeleton beside its track
     where pose exists, times in seconds; --scene for all agents, --gif for an animation."""
-    from .plot import plot_windows
+    from .evaluation.plot import plot_windows
 
     _check_split_setting(data, split, setting, [dataset] if dataset else [])
     written = plot_windows(data, out, checkpoint=checkpoint, split=split, setting=setting, dataset=dataset,
@@ -470,10 +473,11 @@ def plot_cmd(checkpoint, data, split, setting, dataset, windows, baselines, scen
 def experiment_cmd(name, data, out, minutes, seeds, quick, test_split, dry_run, val, ship, quiet, verify) -> None:
     """Run a recipe (a shipped NAME or a TOML path) run by run; finished runs are kept when started again.
 
-    pretrain is the shipped pre-training (mtm/pretraining.py): each call trains one piece of --minutes (default
+    pretrain is the shipped pre-training (mtm/experiments/pretraining.py): each call trains one piece of --minutes (default
     the recipe's) into the state folder --out, resumed from its last.pt, and scores it zero-shot on every --val
     OUT; --ship writes the best-scored piece's weights as mtm/weights/pretrained.pt with its model card."""
-    from .experiment import PRETRAINING, run_experiment
+    from .experiments.recipe import PRETRAINING
+    from .experiments.runner import run_experiment
 
     if name == PRETRAINING:
         _pretrain(data, out, minutes, val, ship, verify)
@@ -489,8 +493,8 @@ def experiment_cmd(name, data, out, minutes, seeds, quick, test_split, dry_run, 
 
 def _pretrain(data: str | None, state: str, minutes: float | None, val: tuple[str, ...], ship: bool,
               verify: bool) -> None:
-    from .pretraining import run_piece
-    from .pretraining import ship as ship_weights
+    from .experiments.pretraining import run_piece
+    from .experiments.pretraining import ship as ship_weights
 
     if ship:
         info(f"shipped {ship_weights(state)} (and its model card)")
@@ -545,8 +549,8 @@ def ensemble_cmd(checkpoints, out, as_json, quiet) -> None:
     """One checkpoint predicting the mean of several (the same model and data, e.g. other seeds); eval, predict
     and plot take it as any checkpoint. train.members = N trains such an ensemble side by side."""
     from .checkpoint import save_atomic
-    from .ensemble import combine_checkpoints
     from .outputs import check_writable
+    from .training.members import combine_checkpoints
 
     check_writable(out)
     ck = combine_checkpoints(checkpoints)
@@ -566,7 +570,7 @@ def ensemble_cmd(checkpoints, out, as_json, quiet) -> None:
 @quiet_option
 def report_cmd(dirs, out, as_json, quiet) -> None:
     """Markdown tables (mean and spread over seeds, the floor, published numbers, claims) and PNG plots."""
-    from .report import write_report
+    from .experiments.report import write_report
 
     written = write_report(dirs, out)
     if as_json:

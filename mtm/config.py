@@ -140,7 +140,7 @@ class ModelConfig:
     # the head adds that motion with a learned gain per knot (from 0): what a repeating motion did after its last cycle
     pose_retrieval: bool = False
     # at evaluation and prediction: the mean of the prediction and the mirrored-back prediction of the mirror image
-    # (mtm.ensemble.MirrorAverage), for a model trained on mirrored windows too (train.mirror); twice the compute
+    # (mtm.inference.wrappers.MirrorAverage), for a model trained on mirrored windows too (train.mirror); twice the compute
     test_mirror: bool = False
 
     def resolved(self) -> ModelConfig:
@@ -179,7 +179,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     ema_decay: float = 0.0  # > 0: checkpoints and validation use an exponential moving average of the weights
     seed: int = 0
-    members: int = 1  # > 1: an ensemble trained side by side in processes (seeds seed x members + i); mtm.ensemble
+    members: int = 1  # > 1: an ensemble trained side by side in processes (seeds seed x members + i); mtm.training.members
     neighbours: int = 8
     pose_mode: str = "displacement"  # "displacement" (per-joint since last obs, as the reference) or "root_relative"
     rotate: bool = False  # random rotation about z in training
@@ -321,11 +321,7 @@ def load_config(path: str | Path | None = None) -> Config:
         raise ConfigError(f"no config file {path!r} and no shipped config of that name; shipped: {', '.join(shipped_configs())}")
     if not p.is_file():
         raise ConfigError(f"config file not found: {p}")
-    cfg = Config.from_dict(read_toml(p), where=str(p))
-    from .sizing import check_fits_memory  # (sizing builds models, which import this module)
-
-    check_fits_memory(cfg, str(p))  # a model that cannot fit this machine is refused with its estimate
-    return cfg
+    return Config.from_dict(read_toml(p), where=str(p))
 
 
 def read_toml(p: Path) -> dict[str, Any]:

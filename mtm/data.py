@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from unihumotion.cliutil import progress_bar
 from unihumotion.errors import UnihumotionError
 from unihumotion.loadtime import parse_setting_name
 from unihumotion.reader import ego_transform, heading_angle, nearest_neighbours, rotate_xy, to_frame
@@ -384,3 +385,22 @@ def load_batch(src: Source, idx: np.ndarray, cfg: Config, *, train: bool, rng: n
     mods = tuple(modalities or cfg.model.modalities)
     wb = src.windows.batch(np.asarray(idx), modalities=mods, neighbours=cfg.train.neighbours)
     return prepare(wb, cfg, train=train, rng=rng, modalities=mods)
+
+
+def batches(src: Source, cfg: Config, batch_size: int, max_batches: int = 0,
+            modalities: Sequence[str] | None = None,
+            indices: np.ndarray | None = None, progress: bool | None = False) -> Iterator[tuple[np.ndarray, Batch]]:
+    """Batches over every window of ``src`` in order, or over the window positions ``indices``; ``progress``: a
+    bar on stderr (None: when stderr is a terminal, True forces it; see :func:`unihumotion.cliutil.want_progress`)."""
+    n = len(src) if indices is None else len(indices)
+    if indices is None:
+        chunks: Iterator[np.ndarray] = (idx for _, idx in BatchPlan([len(src)], batch_size, shuffle=False))
+    else:
+        chunks = (indices[j:j + batch_size] for j in range(0, len(indices), batch_size))
+    total = -(-n // batch_size)
+    with progress_bar(min(total, max_batches) if max_batches else total, src.name, progress, unit="batch") as bar:
+        for i, idx in enumerate(chunks):
+            if max_batches and i >= max_batches:
+                break
+            yield idx, load_batch(src, idx, cfg, train=False, modalities=modalities)
+            bar.update(1)

@@ -1,6 +1,6 @@
 """The pre-training's model size, chosen on validation for its budget: one piece of each arm, for the same minutes
 on one CPU thread each (run the two at once, so that they share the machine alike), scored zero-shot as the
-shipped pre-training's pieces are (mtm/pretraining.py).
+shipped pre-training's pieces are (mtm/experiments/pretraining.py).
 
     OMP_NUM_THREADS=1 python scripts/pretrain_size.py small --data OUT --out DIR --minutes 25 --val V1 --val V2 ...
     OMP_NUM_THREADS=1 python scripts/pretrain_size.py large --data OUT --out DIR --minutes 25 --val V1 --val V2 ...
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import click
 
-from mtm.pretraining import load_pretraining, run_piece
+from mtm.experiments.pretraining import load_pretraining, run_piece
 
 ARMS = {"small": {"d_model": 64, "d_ff": 256, "cmt_layers": 2}, "large": {"d_model": 128, "d_ff": 512, "cmt_layers": 4}}
 

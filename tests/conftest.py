@@ -114,7 +114,7 @@ def jta_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def train_tiny(data: Path, run: Path, setting: str, **model: object) -> Path:
     """Two steps of the ``tiny`` config on ``setting`` (``model`` overrides ``cfg.model``); returns ``last.pt``."""
     from mtm.config import load_config
-    from mtm.train import train
+    from mtm.training import train
 
     cfg = load_config("tiny")
     cfg.train.save_every, cfg.train.batch_size, cfg.train.setting = 0, 8, setting

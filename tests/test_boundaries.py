@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from mtm.config import load_config
-from mtm.losses import compute_loss, mode_ade
+from mtm.model.losses import compute_loss, mode_ade
 from unihumotion.resample import resample_agent
 from unihumotion.schema import FrameSetting
 from unihumotion.sequence import AgentTrack

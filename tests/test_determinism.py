@@ -10,7 +10,7 @@ import torch
 
 from mtm.checkpoint import load_checkpoint
 from mtm.config import load_config
-from mtm.train import train
+from mtm.training import train
 
 
 def _weights_bytes(state: dict[str, torch.Tensor]) -> dict[str, bytes]:

@@ -12,12 +12,12 @@ import pytest
 from click.testing import CliRunner
 
 import unihumotion
-from mtm.baselines import ConstantVelocity
 from mtm.cli import main
 from mtm.config import Config
 from mtm.data import Source
-from mtm.evaluate import HRI_SEED, evaluate_source, hri256_indices
-from mtm.metrics import H36M_MPJPE_MS
+from mtm.evaluation.evaluate import HRI_SEED, evaluate_source, hri256_indices
+from mtm.evaluation.metrics import H36M_MPJPE_MS
+from mtm.model.baselines import ConstantVelocity
 from unihumotion.convert import convert_dataset
 from unihumotion.converters.h36m import H36mConverter
 
@@ -127,7 +127,8 @@ def test_pose_query_knots_anchor_at_the_last_observed_pose(pose_mode: str) -> No
     import torch
 
     from mtm.data import prepare
-    from mtm.model import MultiTransmotion, knot_weights
+    from mtm.model import MultiTransmotion
+    from mtm.model.transformer import knot_weights
     from mtm.synthetic import FakeWindowSet
 
     assert torch.equal(knot_weights(25, 25), torch.eye(25))  # one knot per frame: the frames themselves
@@ -154,8 +155,9 @@ def test_pose_retrieval_finds_the_motion_that_followed_the_matching_past() -> No
     import torch
 
     from mtm.data import prepare
-    from mtm.losses import compute_loss
-    from mtm.model import MultiTransmotion, knot_frames, retrieved_motion
+    from mtm.model import MultiTransmotion
+    from mtm.model.losses import compute_loss
+    from mtm.model.transformer import knot_frames, retrieved_motion
     from mtm.synthetic import FakeWindowSet
 
     t = torch.arange(60.0)
@@ -200,10 +202,11 @@ def test_a_pose_only_model_has_no_trajectory_tokens() -> None:
     most of it), the trajectory output is constant velocity, and the pose is predicted and trained as before."""
     import torch
 
-    from mtm.baselines import constant_velocity
     from mtm.data import prepare
-    from mtm.losses import compute_loss
-    from mtm.model import POSE3D_OBS, POSE3D_QUERY, MultiTransmotion
+    from mtm.model import MultiTransmotion
+    from mtm.model.baselines import constant_velocity
+    from mtm.model.losses import compute_loss
+    from mtm.model.transformer import POSE3D_OBS, POSE3D_QUERY
     from mtm.synthetic import FakeWindowSet
 
     model_cfg = {"d_model": 16, "n_heads": 2, "d_ff": 32, "cmt_layers": 1, "social_layers": 1, "k_modes": 2,
@@ -235,7 +238,8 @@ def test_pose_history_tokens_carry_the_long_observation() -> None:
     import torch
 
     from mtm.data import prepare
-    from mtm.model import POSE3D_OBS, MultiTransmotion, history_weights
+    from mtm.model import MultiTransmotion
+    from mtm.model.transformer import POSE3D_OBS, history_weights
     from mtm.synthetic import FakeWindowSet
 
     w = history_weights(11, 5)

@@ -17,7 +17,7 @@ from mtm.checkpoint import check_tensors, save_atomic
 from mtm.cli import main
 from mtm.config import Config, ConfigError, load_config
 from mtm.model import MultiTransmotion
-from mtm.sizing import check_fits_memory, parameter_count, parameter_lower_bound
+from mtm.model.sizing import check_fits_memory, parameter_count, parameter_lower_bound
 from unihumotion.schema import get_schema
 
 from .conftest import REPO, one_error_line

@@ -98,6 +98,116 @@ def test_imports_never_go_back_up():
     assert {f"unihumotion.{m}" for m in PIPELINE} <= known
 
 
+# mtm's layers, bottom up: a module imports only modules of its own layer or below (experiments and navigate are
+# two columns of one layer and import neither each other); the package's own __init__ is its front door, at the top
+MTM_LAYERS = (
+    ("foundation", ("mtm.config", "mtm.data", "mtm.outputs", "mtm.shipped", "mtm.checkpoint", "mtm.scope",
+                    "mtm.synthetic")),
+    ("model", ("mtm.model",)),
+    ("inference", ("mtm.inference",)),
+    ("evaluation", ("mtm.evaluation",)),
+    ("training", ("mtm.training",)),
+    ("experiments", ("mtm.experiments",)),
+    ("navigate", ("mtm.navigate",)),
+    ("front", ("mtm.cli", "mtm")),
+)
+SIDE_BY_SIDE = {"experiments": 5, "navigate": 5}
+
+
+def _mtm_files() -> dict[str, Path]:
+    out = {}
+    for path in sorted((REPO / "mtm").rglob("*.py")):
+        parts = path.relative_to(REPO).with_suffix("").parts
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return out
+
+
+def _mtm_layer(module: str) -> tuple[str, int]:
+    for rank, (name, prefixes) in enumerate(MTM_LAYERS):
+        if any(module == p or (module.startswith(p + ".") and p != "mtm") for p in prefixes):
+            return name, SIDE_BY_SIDE.get(name, rank)
+    raise AssertionError(f"{module} is in no layer of MTM_LAYERS: place it")
+
+
+def _mtm_graph() -> dict[str, set[str]]:
+    files = _mtm_files()
+    known = set(files)
+    graph = {}
+    for name, path in files.items():
+        found = set()
+        for imported in _imports(name, path, known):
+            while imported and imported not in known:  # a name inside a module: the module
+                imported = imported.rpartition(".")[0]
+            if imported and imported != name:
+                found.add(imported)
+        graph[name] = found
+    return graph
+
+
+def test_mtm_imports_only_downward():
+    """Every import in mtm/ (lazy ones too) goes to the module's own layer or below, never up, and experiments and
+    navigate never import each other."""
+    wrong = []
+    for name, imported in sorted(_mtm_graph().items()):
+        if name == "mtm":  # the front door re-exports (mtm.load)
+            continue
+        layer, rank = _mtm_layer(name)
+        for other in sorted(imported):
+            if other == "mtm":
+                wrong.append(f"{name} imports the package front door mtm")
+                continue
+            other_layer, other_rank = _mtm_layer(other)
+            if other_rank > rank or (other_rank == rank and other_layer != layer):
+                wrong.append(f"{layer} {name} imports {other_layer} {other}")
+    assert not wrong, "\n".join(wrong)
+    assert {_mtm_layer(n)[0] for n in _mtm_files()} == {name for name, _ in MTM_LAYERS}  # none went stale
+
+
+def test_mtm_has_no_import_circle():
+    """No chain of imports in mtm/ (at any depth, lazy ones too) comes back to where it started."""
+    graph = _mtm_graph()
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    circles = []
+
+    def visit(node: str, path: list[str]) -> None:
+        state[node] = 1
+        for nxt in sorted(graph[node]):
+            if nxt == "mtm" or nxt.startswith("mtm.__"):
+                continue
+            if state.get(nxt) == 1:
+                circles.append(" -> ".join(path[path.index(nxt):] + [nxt]))
+            elif nxt not in state:
+                visit(nxt, path + [nxt])
+        state[node] = 2
+
+    for node in sorted(graph):
+        if node != "mtm" and node not in state:
+            visit(node, [node])
+    assert not circles, "\n".join(circles)
+
+
+def test_the_layer_check_catches_an_import_that_goes_up(tmp_path: Path):
+    """The check itself: a foundation module importing the training layer is flagged."""
+    path = tmp_path / "config.py"
+    path.write_text("from .training import train\n", encoding="utf-8")
+    found = _imports("mtm.config", path, set(_mtm_files()))
+    assert "mtm.training" in found and _mtm_layer("mtm.training")[1] > _mtm_layer("mtm.config")[1]
+
+
+MAX_FUNCTION_LINES = 60
+
+
+def test_no_mtm_function_is_longer_than_about_60_lines():
+    long = []
+    for path in sorted((REPO / "mtm").rglob("*.py")):
+        for node in _nodes(path):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > MAX_FUNCTION_LINES:
+                    long.append(f"{path.relative_to(REPO)}:{node.lineno} {node.name} is {n} lines")
+    assert not long, "\n".join(long)
+
+
 def test_unihumotion_init_stays_light():
     """``import unihumotion`` loads no converter, no pipeline module and no heavy dependency."""
     code = ("import sys, unihumotion; heavy = [m for m in sys.modules if m.startswith(('unihumotion.converters', "
@@ -155,7 +265,7 @@ def test_pyproject_installs_every_package_in_the_namespace():
         for init in (REPO / folder).rglob("__init__.py"):
             rel = init.parent.relative_to(REPO / folder).parts
             expected.add(".".join((package, *rel)))
-    expected |= {"mtm.configs", "mtm.experiments", "mtm.weights"}  # data folders (TOML, shipped weights)
+    expected |= {"mtm.configs", "mtm.weights"}  # data folders (TOML, shipped weights)
     assert set(conf["packages"]) == expected
     assert conf["package-data"]["unihumotion.schemas"] == ["*.json"]
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from mtm.metrics import MetricAccumulator
+from mtm.evaluation.metrics import MetricAccumulator
 
 
 @pytest.mark.parametrize("fps,pred,want", [
@@ -123,7 +123,7 @@ def test_cluster_bootstrap_is_reproducible_and_pinned():
     inside the range of the cluster means and around their mean."""
     import numpy as np
 
-    from mtm.metrics import cluster_bootstrap
+    from mtm.evaluation.metrics import cluster_bootstrap
 
     d, c = np.arange(20, dtype=float) ** 1.5 / 10, np.arange(20) // 2
     lo, hi = cluster_bootstrap(d, c)
@@ -136,7 +136,7 @@ def test_paired_comparison_by_hand():
     """ADE differences -1, 0, 0.5 and one NaN pair (left out); FDE without any finite pair: no FDE entry."""
     import numpy as np
 
-    from mtm.metrics import paired_comparison
+    from mtm.evaluation.metrics import paired_comparison
 
     model, base = MetricAccumulator(1.0, 1), MetricAccumulator(1.0, 1)
     nan = float("nan")

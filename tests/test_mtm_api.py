@@ -13,7 +13,7 @@ import torch
 import mtm
 import unihumotion
 from mtm.checkpoint import load_checkpoint, save_atomic
-from mtm.predict import predict
+from mtm.inference.predict import predict
 from unihumotion.errors import UnihumotionError
 
 torch.set_num_threads(1)
@@ -123,7 +123,7 @@ def test_world_pose_turns_the_pose_back_out_of_the_heading_frame() -> None:
     then (displacement mode) added to the world pose it counts from."""
     from types import SimpleNamespace
 
-    from mtm.predict import world_pose
+    from mtm.inference.predict import world_pose
 
     joint = torch.tensor([1.0, 0.0, 0.5])  # one joint 1 m ahead of the ego in its heading frame
     o = {"pose": joint.expand(1, 2, 1, 3).clone(), "pose_valid": torch.tensor([[[True], [False]]])}  # (B, Tpp, J)

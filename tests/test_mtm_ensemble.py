@@ -11,12 +11,13 @@ from pathlib import Path
 import pytest
 import torch
 
-from mtm.checkpoint import load_checkpoint, model_from_checkpoint
+from mtm.checkpoint import load_checkpoint
 from mtm.config import ConfigError, load_config
 from mtm.data import load_batch, open_sources
-from mtm.ensemble import Ensemble
+from mtm.inference.loading import model_from_checkpoint
+from mtm.inference.wrappers import Ensemble
 from mtm.model import MultiTransmotion
-from mtm.train import train
+from mtm.training import train
 
 torch.set_num_threads(1)
 QUIET = {"progress": False, "log": lambda *_: None}
@@ -211,9 +212,9 @@ def test_mirror_batch_is_the_prepared_mirror_image(heading: bool) -> None:
 def test_mirror_average_of_a_mirror_symmetric_predictor_is_itself(heading: bool) -> None:
     """Constant velocity and zero velocity predict the mirror image of a mirrored scene, so averaging changes
     nothing: a wrong axis or a missing joint swap on either side of the model would."""
-    from mtm.baselines import ConstantVelocity
     from mtm.data import prepare
-    from mtm.ensemble import MirrorAverage
+    from mtm.inference.wrappers import MirrorAverage
+    from mtm.model.baselines import ConstantVelocity
     from mtm.synthetic import FakeWindowSet
 
     cfg = _mirror_cfg(heading)
@@ -230,7 +231,7 @@ def test_test_mirror_from_config_and_cli(trajnet_out: Path, tmp_path: Path) -> N
     from click.testing import CliRunner
 
     from mtm.cli import main
-    from mtm.ensemble import MirrorAverage
+    from mtm.inference.wrappers import MirrorAverage
 
     cfg = _cfg()
     cfg.model.modalities = ["traj", "pose3d"]  # (the mirror has no rule for boxes)

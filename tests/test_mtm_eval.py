@@ -11,11 +11,11 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from mtm.baselines import ConstantVelocity
 from mtm.cli import main
 from mtm.config import Config
 from mtm.data import prepare
-from mtm.metrics import LED_UNITS, MetricAccumulator, cluster_bootstrap, paired_comparison
+from mtm.evaluation.metrics import LED_UNITS, MetricAccumulator, cluster_bootstrap, paired_comparison
+from mtm.model.baselines import ConstantVelocity
 from mtm.synthetic import FakeWindowSet
 
 
@@ -112,7 +112,7 @@ def test_cli_user_errors_are_one_line(trajnet_out: Path, tmp_path: Path) -> None
 
 def test_robustness_flags_change_the_inputs() -> None:
     from mtm.data import Source
-    from mtm.evaluate import evaluate_source
+    from mtm.evaluation.evaluate import evaluate_source
 
     cfg = Config()
     ws = FakeWindowSet(n=8, agents=2, obs=50, pred=25, fps=25.0, modalities=("traj", "pose3d"))

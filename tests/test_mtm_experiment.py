@@ -16,13 +16,17 @@ from click.testing import CliRunner
 from mtm.cli import main
 from mtm.config import ConfigError, load_config
 from mtm.data import Source, open_data, prepare, subset_sources
-from mtm.experiment import Runner, data_fingerprint, load_recipe, make_quick_data, plan, shipped_recipes
-from mtm.losses import compute_loss
-from mtm.lstm import LSTMBaseline
-from mtm.report import write_report
+from mtm.experiments.plan import plan
+from mtm.experiments.quick import make_quick_data
+from mtm.experiments.recipe import load_recipe, shipped_recipes
+from mtm.experiments.records import data_fingerprint
+from mtm.experiments.report import write_report
+from mtm.experiments.runner import Runner
+from mtm.model.losses import compute_loss
+from mtm.model.lstm import LSTMBaseline
 from mtm.shipped import checkpoint_path
 from mtm.synthetic import FakeWindowSet
-from mtm.train import train
+from mtm.training import train
 from unihumotion.shards import sha256_file
 
 torch.set_num_threads(1)
@@ -334,7 +338,7 @@ def _recipe_tables() -> dict:
 
 
 def test_claim_values_that_round_alike_get_the_digits_that_tell_them_apart() -> None:
-    from mtm.report import _apart
+    from mtm.experiments.report import _apart
 
     assert _apart(0.05712, 0.05731) == ("0.0571", "0.0573")
     assert _apart(124.41, 124.44) == ("124.41", "124.44")
@@ -378,7 +382,7 @@ def test_a_config_field_added_later_keeps_the_keys_of_earlier_results() -> None:
     """Fields in LATER_FIELDS are keyed only when not at the value the recorded results had, so adding an option
     (or changing a default) does not orphan those results; INFERENCE_FIELDS are never keyed."""
     from mtm.config import Config
-    from mtm.experiment import INFERENCE_FIELDS, LATER_FIELDS, _key, _keyed
+    from mtm.experiments.plan import INFERENCE_FIELDS, LATER_FIELDS, _key, _keyed
 
     cfg = Config()
     for (table, name), recorded in LATER_FIELDS.items():  # the value the recorded results had
@@ -396,7 +400,7 @@ def test_train_init_heads_is_keyed_only_where_it_can_act() -> None:
     """train.init_heads decides how a one-mode trajectory head starts from an init checkpoint: a training without an
     init, or without such a head, keeps its key whatever it says; a fine-tuning with one is keyed by it."""
     from mtm.config import Config
-    from mtm.experiment import _key, _keyed
+    from mtm.experiments.plan import _key, _keyed
 
     def key(init_heads: str, init: bool, k_modes: int = 1, predict_traj: bool = True) -> str:
         cfg = Config()

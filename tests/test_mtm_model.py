@@ -11,13 +11,13 @@ import torch.nn.functional as F
 
 from mtm.config import Config
 from mtm.data import prepare
-from mtm.losses import compute_loss
-from mtm.model import (
+from mtm.model import MultiTransmotion
+from mtm.model.losses import compute_loss
+from mtm.model.transformer import (
     POSE3D_OBS,
     POSE3D_QUERY,
     TRAJ_OBS,
     Block,
-    MultiTransmotion,
     dropout_add,
     grid_indices,
     key_mask,
@@ -205,7 +205,7 @@ def test_pretraining_masks_are_per_sample_and_off_in_eval() -> None:
 
 
 def test_cv_anchor_starts_from_constant_velocity() -> None:
-    from mtm.baselines import ConstantVelocity
+    from mtm.model.baselines import ConstantVelocity
 
     cfg = tiny_cfg()
     cfg.model.cv_anchor = True
@@ -220,7 +220,7 @@ def test_cv_anchor_starts_from_constant_velocity() -> None:
 
 
 def test_time_scaled_anchor_offsets_grow_with_the_horizon() -> None:
-    from mtm.baselines import ConstantVelocity
+    from mtm.model.baselines import ConstantVelocity
 
     cfg = tiny_cfg()
     cfg.model.cv_anchor = cfg.model.anchor_time_scale = True

@@ -19,7 +19,7 @@ from unihumotion.schema import get_schema
 pytest.importorskip("matplotlib")
 from PIL import Image  # noqa: E402  (pillow comes with matplotlib)
 
-from mtm.plot import collect, figure, plot_windows  # noqa: E402
+from mtm.evaluation.plot import collect, figure, plot_windows  # noqa: E402
 
 from .conftest import one_error_line  # noqa: E402
 

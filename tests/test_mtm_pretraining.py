@@ -1,4 +1,4 @@
-"""The shipped pre-training (mtm/pretraining.py): pieces that continue bit for bit on another machine, the
+"""The shipped pre-training (mtm/experiments/pretraining.py): pieces that continue bit for bit on another machine, the
 zero-shot choice, shipped weights loaded by name; and the weights that ship with this package."""
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import mtm.shipped
 from mtm.checkpoint import load_checkpoint
 from mtm.cli import main
 from mtm.config import ConfigError
-from mtm.pretraining import Pretraining, load_pretraining, run_piece, ship
-from mtm.train import train
+from mtm.experiments.pretraining import Pretraining, load_pretraining, run_piece, ship
+from mtm.training import train
 
 TINY = """
 [model]

@@ -31,8 +31,8 @@ from mtm.checkpoint import (
 from mtm.cli import BUG_LINE, main
 from mtm.config import Config, ConfigError, TrainConfig, load_config
 from mtm.data import prepare
-from mtm.losses import compute_loss
 from mtm.model import MultiTransmotion
+from mtm.model.losses import compute_loss
 from unihumotion.errors import UnihumotionError
 from unihumotion.reader import WindowBatch
 from unihumotion.schema import get_schema
@@ -140,7 +140,8 @@ def test_flipped_byte_truncation_and_old_checkpoints_are_refused(tmp_path: Path)
 def test_a_checkpoint_from_before_a_default_changed_loads_as_it_was_trained(tmp_path: Path) -> None:
     """neighbour_queries became false by default; a checkpoint whose config predates the field had every agent's
     queries, and loads with them (one whose config names the field keeps its value)."""
-    from mtm.checkpoint import OLD_DEFAULTS, model_from_checkpoint
+    from mtm.checkpoint import OLD_DEFAULTS
+    from mtm.inference.loading import model_from_checkpoint
 
     assert Config().model.neighbour_queries is False and OLD_DEFAULTS[("model", "neighbour_queries")] is True
     cfg = _tiny()
@@ -279,7 +280,7 @@ def test_config_file_that_is_not_utf8_names_its_line(tmp_path: Path) -> None:
 
 
 def test_config_types_checked_in_the_python_api_too(tmp_path: Path) -> None:
-    from mtm.train import train
+    from mtm.training import train
 
     cfg = Config()
     cfg.train.batch_size = "16"  # type: ignore[assignment]

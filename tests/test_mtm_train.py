@@ -13,12 +13,14 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from mtm.checkpoint import load_checkpoint, load_init, model_from_checkpoint
+from mtm.checkpoint import load_checkpoint
 from mtm.cli import main
 from mtm.config import ConfigError, load_config
 from mtm.data import load_batch, open_sources
+from mtm.inference.loading import model_from_checkpoint
 from mtm.model import MultiTransmotion
-from mtm.train import train
+from mtm.training import train
+from mtm.training.init import load_init
 
 torch.set_num_threads(1)
 

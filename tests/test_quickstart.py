@@ -153,9 +153,11 @@ def test_max_minutes_bounds_the_whole_command(mixed: tuple[Path, Path], tmp_path
     its final validation and saves included, and the summary says what ran."""
     from types import SimpleNamespace
 
-    import mtm.evaluate
-    import mtm.train
+    import mtm.data
+    import mtm.evaluation.evaluate
+    import mtm.training.loop
     from mtm.config import load_config
+    from mtm.training import train
 
     now = [1e9]
 
@@ -166,17 +168,18 @@ def test_max_minutes_bounds_the_whole_command(mixed: tuple[Path, Path], tmp_path
         return wrapped
 
     clock = SimpleNamespace(time=lambda: now[0])
-    monkeypatch.setattr(mtm.train, "time", clock)
-    monkeypatch.setattr(mtm.evaluate, "time", clock)
-    monkeypatch.setattr(mtm.train, "load_batch", costs(mtm.train.load_batch, 2.0))
-    monkeypatch.setattr(mtm.evaluate, "load_batch", costs(mtm.evaluate.load_batch, val_cost))
-    monkeypatch.setattr(mtm.train, "save_atomic", costs(mtm.train.save_atomic, 1.0))
-    monkeypatch.setattr(mtm.train._TrainData, "open", costs(mtm.train._TrainData.open, 5.0))
+    loop = mtm.training.loop
+    monkeypatch.setattr(loop, "time", clock)
+    monkeypatch.setattr(mtm.evaluation.evaluate, "time", clock)
+    monkeypatch.setattr(loop, "load_batch", costs(loop.load_batch, 2.0))
+    monkeypatch.setattr(mtm.data, "load_batch", costs(mtm.data.load_batch, val_cost))  # the validation's batches
+    monkeypatch.setattr(loop, "save_atomic", costs(loop.save_atomic, 1.0))
+    monkeypatch.setattr(loop.TrainData, "open", costs(loop.TrainData.open, 5.0))
     cfg = load_config("tiny")
     cfg.train.batch_size, cfg.train.val_split, cfg.train.save_every = 8, "test", 0  # validate on the test split
     started = now[0]
-    s = mtm.train.train(mixed[0], cfg, tmp_path / "run", datasets=["trajnetpp"], max_minutes=1, progress=False,
-                        log=lambda *_: None, started=started)
+    s = train(mixed[0], cfg, tmp_path / "run", datasets=["trajnetpp"], max_minutes=1, progress=False,
+              log=lambda *_: None, started=started)
     assert now[0] - started <= 60 and s["wall_minutes"] == (now[0] - started) / 60  # the whole call, in the minute
     assert s["stopped_by_time"] and s["step"] > 5 and 0 < s["epochs"] < s["epoch"] + 1  # epochs: a fraction
     assert (s["final_validation"] == "full") == (val_cost < 1) and (tmp_path / "run" / "best.pt").is_file()
@@ -271,9 +274,9 @@ def test_realdata_marker_is_on_the_tests_that_read_real_data() -> None:
 def test_zero_velocity_holds_the_last_position() -> None:
     import torch
 
-    from mtm.baselines import ConstantVelocity
     from mtm.config import Config
     from mtm.data import prepare
+    from mtm.model.baselines import ConstantVelocity
     from mtm.synthetic import FakeWindowSet
 
     wb = FakeWindowSet(n=3, agents=2, modalities=("traj",)).batch([0, 1, 2])

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 import unihumotion
-from mtm.metrics import MetricAccumulator
+from mtm.evaluation.metrics import MetricAccumulator
 from unihumotion.convert import convert_dataset
 from unihumotion.converters.registry import get_converter
 from unihumotion.errors import FormatError, UnihumotionError

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from mtm.metrics import MetricAccumulator
-from mtm.trajnet_metrics import collisions, interaction_results, scene_collides
+from mtm.evaluation.metrics import MetricAccumulator
+from mtm.evaluation.trajnet_metrics import collisions, interaction_results, scene_collides
 
 
 def _one(primary: list, other: list, valid: list | None = None) -> bool:

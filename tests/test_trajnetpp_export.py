@@ -238,7 +238,7 @@ def test_write_trajnetpp_from_plain_arrays(tmp_path: Path) -> None:
 def test_predict_format_trajnetpp_is_the_submission_layout(synth, tmp_path: Path) -> None:
     from mtm.cli import main
     from mtm.config import load_config
-    from mtm.train import train
+    from mtm.training import train
 
     _, out = synth
     cfg = load_config("tiny")

@@ -104,7 +104,7 @@ def submission(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Pa
     trained a few steps on the rest, and ``mtm predict --scenes --format trajnetpp`` of the held-out files."""
     from mtm.cli import main
     from mtm.config import load_config
-    from mtm.train import train
+    from mtm.training import train
     from unihumotion.convert import convert_dataset
 
     raw = real_sample("trajnetpp")

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..metrics import cluster_bootstrap
+from ..evaluation.metrics import cluster_bootstrap
 from .navigator import RobotParams, robot_velocity, step_gaps
 from .predictors import Predictor, timed
 from .scenario import DISCOMFORT, RADIUS, Episode, Scenario, make_episode

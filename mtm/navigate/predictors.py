@@ -128,7 +128,8 @@ class MultiTransmotionPredictor(_Setting):
         if modes not in MODES:
             raise UnihumotionError(f"unknown modes {modes!r}; known: {', '.join(MODES)}")
         self.modes = modes
-        from ..checkpoint import load_checkpoint, model_from_checkpoint
+        from ..checkpoint import load_checkpoint
+        from ..inference.loading import model_from_checkpoint
 
         ck = load_checkpoint(checkpoint)
         self.model, self.cfg = model_from_checkpoint(ck, checkpoint)
@@ -164,7 +165,7 @@ class MultiTransmotionPredictor(_Setting):
         from unihumotion.reader import WindowBatch
 
         from ..data import prepare
-        from ..predict import to_world
+        from ..inference.predict import to_world
 
         obs = resample_history(history, episode.dt, self.fps, self.obs_frames)  # (To, N, 2)
         n, to, tp = obs.shape[1], self.obs_frames, len(self.times)

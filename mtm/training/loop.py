@@ -24,14 +24,15 @@ import torch.distributed as dist
 from unihumotion.cliutil import dumps, progress_bar
 from unihumotion.schema import get_schema
 
-from .checkpoint import check_state, load_checkpoint, load_init, rng_state, save_atomic, set_rng_state
-from .config import Config, ConfigError
-from .data import BatchPlan, Source, load_batch, open_data, open_sources, subset_sources
-from .evaluate import evaluate_source, val_score
-from .losses import compute_loss
-from .model import MultiTransmotion
-from .outputs import check_writable_folder, writing
-from .sizing import check_fits_memory
+from ..checkpoint import check_state, load_checkpoint, rng_state, save_atomic, set_rng_state
+from ..config import Config, ConfigError
+from ..data import BatchPlan, Source, load_batch, open_data, open_sources, subset_sources
+from ..evaluation.evaluate import evaluate_source, val_score
+from ..model import MultiTransmotion
+from ..model.losses import compute_loss
+from ..model.sizing import check_fits_memory
+from ..outputs import check_writable_folder, writing
+from .init import load_init
 
 RESUME_KEYS = ("optimizer", "step", "epoch", "pos", "best_val", "total_steps", "rng", "datasets", "setting")
 
@@ -65,7 +66,7 @@ def _source_weights(sources: Sequence[Source], cfg: Config) -> list[float]:
     return [w.get(s.dataset, 1.0) / per[s.dataset] for s in sources]
 
 
-def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Path | None = None, resume: bool = False,
+def train_one(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Path | None = None, resume: bool = False,
           setting: str = "", datasets: Sequence[str] = (), max_steps: int = 0, max_minutes: float = 0.0,
           progress: bool | None = None, stop_after: int = 0, log: Any = print, verify: bool = True,
           build: Callable[[Config], torch.nn.Module] | None = None, piece_minutes: float = 0.0,
@@ -74,7 +75,7 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
     (a simulated kill, for tests); ``piece_minutes`` does the same after that many minutes, at a step boundary: one
     piece of a long run, which ``resume`` continues exactly as if it had not stopped. ``verify`` checks the data shards' sha256 before training. The config and any
     --init/--resume checkpoint are checked before any data is read. ``build`` makes another model from the config
-    (a baseline trained in the same loop, e.g. :class:`mtm.lstm.LSTMBaseline`); default Multi-Transmotion.
+    (a baseline trained in the same loop, e.g. :class:`mtm.model.lstm.LSTMBaseline`); default Multi-Transmotion.
 
     ``max_minutes`` bounds the whole call, from ``started`` (a ``time.time()``, e.g. the command's start; default
     now): data opening, steps, the final validation and the saves. Training stops early enough to leave time for
@@ -86,12 +87,6 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
     out = Path(out_dir)
     check_writable_folder(out)
     t = cfg.train
-    if t.members > 1:
-        from .ensemble import train_members
-
-        return train_members(data, cfg, out, init=init, resume=resume, setting=setting, datasets=datasets,
-                             max_steps=max_steps, max_minutes=max_minutes, progress=progress, stop_after=stop_after,
-                             log=log, verify=verify, build=build)
     datasets, setting = list(datasets) or t.datasets, setting or t.setting
     max_steps, max_minutes = max_steps or t.max_steps, max_minutes or t.max_minutes
     ck = _resume_checkpoint(out / "last.pt") if resume else None
@@ -109,7 +104,7 @@ def train(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str | Pat
             log(f"init from {init}: {len(missing)} missing keys{': ' + ', '.join(missing) if missing else ''}; "
                 f"{len(unexpected)} unexpected keys{': ' + ', '.join(unexpected) if unexpected else ''}"
                 + (f"; traj_head: the mean of the checkpoint's {pre_k} modes" if averaged else ""))
-    run = _Run(cfg, model, _TrainData.open(data, cfg, datasets, setting, verify), out, (rank, world, device),
+    run = _Run(cfg, model, TrainData.open(data, cfg, datasets, setting, verify), out, (rank, world, device),
                max_steps, ck, datasets, setting)
     run.started = started
     if rank == 0:
@@ -151,7 +146,7 @@ def _build_model(cfg: Config, device: torch.device, build: Callable[[Config], to
 
 
 @dataclass
-class _TrainData:
+class TrainData:
     """The training sources (one per dataset and frame setting), their sampling weights and the matching val sources."""
 
     sources: list[Source]
@@ -160,7 +155,7 @@ class _TrainData:
     frame_settings: dict[str, dict[str, Any]]
 
     @classmethod
-    def open(cls, data: str | Path, cfg: Config, datasets: Sequence[str], setting: str, verify: bool) -> _TrainData:
+    def open(cls, data: str | Path, cfg: Config, datasets: Sequence[str], setting: str, verify: bool) -> TrainData:
         t = cfg.train
         ds = open_data(data, verify)
         every = open_sources(ds, t.train_split, datasets, setting, scenes=t.subset_scenes)
@@ -193,7 +188,7 @@ class _Run:
     """One training run: model, optimiser, batch plan and position in the schedule (step, epoch, position in the
     epoch, best val score, lr drop step), and the steps that move them. A checkpoint is exactly this state."""
 
-    def __init__(self, cfg: Config, model: torch.nn.Module, data: _TrainData, out: Path,
+    def __init__(self, cfg: Config, model: torch.nn.Module, data: TrainData, out: Path,
                  dist_: tuple[int, int, torch.device], max_steps: int, ck: dict[str, Any] | None,
                  datasets: Sequence[str], setting: str):
         self.cfg, self.t, self.model, self.data, self.out = cfg, cfg.train, model, data, out

@@ -5,7 +5,7 @@ encoder; its neighbours' last observed position and step (in the same ego-centre
 are mean-pooled into the decoder's initial state (a simplification of Social-LSTM's occupancy-grid pooling of
 hidden states); an LSTM decoder then rolls out one step per future frame. One deterministic output (K = 1),
 trajectory only. It reads the same :class:`mtm.data.Batch` as the model, so data preparation (neighbours, ego frame,
-rotations), the training loop (:func:`mtm.train.train` with ``build=LSTMBaseline.from_config``), the loss and the
+rotations), the training loop (:func:`mtm.training.train` with ``build=LSTMBaseline.from_config``), the loss and the
 metrics are shared. The hidden size is ``model.d_model``.
 """
 
@@ -16,8 +16,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from .config import Config, ModelConfig
-from .data import Batch
+from ..config import Config, ModelConfig
+from ..data import Batch
 
 
 class LSTMBaseline(nn.Module):

@@ -35,11 +35,11 @@ from typing import Any
 
 from unihumotion.cliutil import dumps, plural
 
-from .checkpoint import load_checkpoint, save_atomic
-from .config import ConfigError, dataclass_from_table, load_config
-from .experiment import data_fingerprint, portable
-from .outputs import write_bytes_atomic
-from .shipped import weights_folder
+from ..checkpoint import load_checkpoint, save_atomic
+from ..config import ConfigError, dataclass_from_table, load_config
+from ..outputs import write_bytes_atomic
+from ..shipped import weights_folder
+from .records import data_fingerprint, portable
 
 RECIPE = "pretrain"
 WEIGHT_KEYS = ("model", "config", "step", "epoch", "total_steps", "datasets", "setting", "sources", "frame_settings",
@@ -104,7 +104,7 @@ def run_piece(data: str | Path, state: str | Path, *, minutes: float | None = No
     """Train one piece (``minutes``, default the recipe's) of the pre-training in ``state`` (resumed from its
     ``last.pt`` when there is one), score its last weights zero-shot on ``val``, and append the piece's record to
     ``pieces.jsonl``. Returns that record."""
-    from .train import train
+    from ..training import train
 
     rec = recipe or load_pretraining()
     state = Path(state)

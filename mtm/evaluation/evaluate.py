@@ -1,6 +1,6 @@
 """Evaluation of a model (or a baseline) on one split: metrics per (dataset, setting).
 
-Pose datasets with a forecasting protocol (:data:`mtm.metrics.POSE_PROTOCOLS`) are scored in the protocol's local
+Pose datasets with a forecasting protocol (:data:`mtm.evaluation.metrics.POSE_PROTOCOLS`) are scored in the protocol's local
 frame on its joints and horizons; Human3.6M also per action (``by_action``, and ``action_mean``: the mean over
 actions), on every window or on HRI's 256 test windows per action (``windows="hri256"``).
 """
@@ -9,20 +9,19 @@ from __future__ import annotations
 
 import re
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from unihumotion.cliutil import progress_bar
 from unihumotion.schema import get_schema
 
-from .baselines import constant_velocity
-from .config import Config, ConfigError
-from .data import Batch, BatchPlan, Source, load_batch
-from .ensemble import MirrorAverage
+from ..config import Config, ConfigError
+from ..data import Batch, Source, batches
+from ..inference.wrappers import MirrorAverage
+from ..model.baselines import constant_velocity
 from .metrics import (
     DEFAULT_MPJPE_MS,
     LED_UNITS,
@@ -100,25 +99,6 @@ def perturb_pose(b: Batch, noise_std_mm: float = 0.0, keep_ratio: float = 1.0, s
     return b
 
 
-def batches(src: Source, cfg: Config, batch_size: int, max_batches: int = 0,
-            modalities: Sequence[str] | None = None,
-            indices: np.ndarray | None = None, progress: bool | None = False) -> Iterator[tuple[np.ndarray, Batch]]:
-    """Batches over every window of ``src`` in order, or over the window positions ``indices``; ``progress``: a
-    bar on stderr (None: when stderr is a terminal, True forces it; see :func:`unihumotion.cliutil.want_progress`)."""
-    n = len(src) if indices is None else len(indices)
-    if indices is None:
-        chunks: Iterator[np.ndarray] = (idx for _, idx in BatchPlan([len(src)], batch_size, shuffle=False))
-    else:
-        chunks = (indices[j:j + batch_size] for j in range(0, len(indices), batch_size))
-    total = -(-n // batch_size)
-    with progress_bar(min(total, max_batches) if max_batches else total, src.name, progress, unit="batch") as bar:
-        for i, idx in enumerate(chunks):
-            if max_batches and i >= max_batches:
-                break
-            yield idx, load_batch(src, idx, cfg, train=False, modalities=modalities)
-            bar.update(1)
-
-
 def check_finite_output(out: dict[str, torch.Tensor], b: Batch, idx: np.ndarray, where: str) -> None:
     """Refuse, in one line naming the first window, a prediction holding NaN or an infinity: the inputs are finite
     (zeros where missing), so it is the model's fault, and its metrics would only be nulls."""
@@ -149,7 +129,7 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
     A prediction holding NaN or an infinity is refused in one line (:func:`check_finite_output`) unless
     ``refuse_non_finite`` is false (training's validation: its metrics are then null). ``interactions``: on the
     source's benchmark scenes with interaction tags (Trajnet++), also Col-I, Col-II and the results per
-    interaction sub-category (:class:`mtm.trajnet_metrics.SceneInteractions`; Col-II predicts the neighbours too)."""
+    interaction sub-category (:class:`mtm.evaluation.trajnet_metrics.SceneInteractions`; Col-II predicts the neighbours too)."""
     if windows not in WINDOW_CHOICES:
         raise ConfigError(f"windows must be one of {', '.join(WINDOW_CHOICES)}, got {windows!r}")
     protocol = POSE_PROTOCOLS.get(src.dataset)

@@ -14,8 +14,8 @@ from collections.abc import Callable
 
 import torch
 
-from .config import Config, ConfigError
-from .model import MultiTransmotion
+from ..config import Config, ConfigError
+from . import MultiTransmotion
 
 TRAIN_BYTES_PER_PARAMETER = 16
 """float32 weights, their gradients and Adam's two moments: 4 x 4 bytes per parameter (an EMA copy adds 4)."""
@@ -31,24 +31,16 @@ def parameter_lower_bound(cfg: Config) -> int:
     return ((m.cmt_layers + m.social_layers) * block + heads) * max(cfg.train.members, 1)
 
 
-def build_model(cfg: Config, build: Callable[[Config], torch.nn.Module] | None = None) -> torch.nn.Module:
-    """The model ``cfg`` describes (``build`` another maker, as :func:`mtm.train.train`'s), an ensemble of
-    ``train.members`` when above 1, on the current default device."""
-    make = build or (lambda c: MultiTransmotion(c.model, c.mask))
-    model = make(cfg)
-    if cfg.train.members > 1:
-        from .ensemble import Ensemble
-
-        model = Ensemble([model] + [make(cfg) for _ in range(cfg.train.members - 1)])
-    return model
-
-
 def expected_state(cfg: Config, build: Callable[[Config], torch.nn.Module] | None = None
                    ) -> dict[str, torch.Tensor]:
     """The state dict ``cfg``'s model has, as ``meta`` tensors (shape and dtype, no storage; the RNG is not
-    touched)."""
+    touched); an ensemble of ``train.members`` names its members' tensors ``members.<i>.<tensor>``."""
+    make = build or (lambda c: MultiTransmotion(c.model, c.mask))
     with torch.device("meta"):
-        return build_model(cfg, build).state_dict()
+        one = make(cfg).state_dict()
+    if cfg.train.members <= 1:
+        return one
+    return {f"members.{i}.{k}": v for i in range(cfg.train.members) for k, v in one.items()}
 
 
 def parameter_count(cfg: Config, build: Callable[[Config], torch.nn.Module] | None = None) -> int:

@@ -6,8 +6,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .config import TrainConfig
-from .data import Batch
+from ..config import TrainConfig
+from ..data import Batch
 
 
 def mode_ade(traj: Tensor, y: Tensor, ok: Tensor) -> Tensor:

@@ -15,7 +15,7 @@ Trajectory Forecasting in Crowds: A Deep Learning Perspective", T-ITS 2021, sect
   2 collision avoidance, 3 group, 4 others, and a scene counts in each sub type it has.
 
 Top-k ADE/FDE (k = 3, the mode of min ADE among the 3 best-scored and the FDE of that same mode) are computed by
-:class:`mtm.metrics.MetricAccumulator` (``top3_ade``, ``top3_fde``).
+:class:`mtm.evaluation.metrics.MetricAccumulator` (``top3_ade``, ``top3_fde``).
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def interaction_results(values: dict[str, np.ndarray], sub_tags: Sequence[Sequen
 
 class SceneInteractions:
     """Col-I, Col-II and the per sub-category results of one source of benchmark scenes, gathered batch by batch
-    beside :class:`mtm.metrics.MetricAccumulator` (:func:`mtm.evaluate.evaluate_source` with ``--scenes``)."""
+    beside :class:`mtm.evaluation.metrics.MetricAccumulator` (:func:`mtm.evaluation.evaluate.evaluate_source` with ``--scenes``)."""
 
     def __init__(self, src: Any):
         from unihumotion.export import scene_sub_tags
@@ -106,7 +106,7 @@ class SceneInteractions:
         """One batch of scenes: the model's output ``out`` for the batch ``b`` of the scenes at ``idx``."""
         import torch
 
-        from .predict import to_world
+        from ..inference.predict import to_world
 
         with torch.no_grad():
             best = out["scores"].argmax(1)
@@ -128,9 +128,8 @@ class SceneInteractions:
         its scene's first frame (the source's window set of the same frame setting); None without one."""
         import torch
 
-        from .data import Source
-        from .evaluate import batches
-        from .predict import to_world
+        from ..data import Source, batches
+        from ..inference.predict import to_world
 
         windows = getattr(self.src, "neighbour_windows", None)
         if windows is None:

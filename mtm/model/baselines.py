@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from .data import Batch
+from ..data import Batch
 
 
 def constant_velocity(b: Batch) -> Tensor:

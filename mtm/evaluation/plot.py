@@ -11,7 +11,7 @@ in seconds.
 sequence as ego, with its predictions, in one figure (agents present without a window of their own in grey).
 ``gif`` animates one window (or its scene) frame by frame at the window's rate (matplotlib's pillow writer).
 
-Predictions are turned into world coordinates by :func:`mtm.predict.to_world` and :func:`mtm.predict.world_pose`,
+Predictions are turned into world coordinates by :func:`mtm.inference.predict.to_world` and :func:`mtm.inference.predict.world_pose`,
 exactly as ``mtm predict`` writes them; observed tracks and ground truth are the reader's world coordinates.
 """
 
@@ -28,12 +28,13 @@ import torch
 
 from unihumotion.schema import get_schema
 
-from .baselines import ConstantVelocity
-from .checkpoint import load_checkpoint, model_from_checkpoint
-from .config import Config, ConfigError
-from .data import Source, open_data, open_sources, prepare
-from .outputs import check_writable, write_atomic
-from .predict import to_world, world_pose
+from ..checkpoint import load_checkpoint
+from ..config import Config, ConfigError
+from ..data import Source, open_data, open_sources, prepare
+from ..inference.loading import model_from_checkpoint
+from ..inference.predict import to_world, world_pose
+from ..model.baselines import ConstantVelocity
+from ..outputs import check_writable, write_atomic
 
 BASELINES = {"cv": "constant velocity"}  # --baseline NAME -> its label (drawn as "<label> (baseline)")
 MAX_WINDOWS = 12  # rows of one figure

@@ -21,57 +21,15 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torch import Tensor, nn
+from torch import nn
 
 from unihumotion.cliutil import dumps
 from unihumotion.errors import UnihumotionError
-from unihumotion.schema import get_schema
 
-from .checkpoint import load_checkpoint, save_atomic
-from .config import Config, ConfigError
-from .data import mirror_axis, mirror_batch, mirror_coords
-from .outputs import write_text_atomic
-
-
-class Ensemble(nn.Module):
-    """The mean of its members' predictions: trajectories, scores and poses averaged; a pose joint counts as
-    predicted where every member predicts it."""
-
-    def __init__(self, members: Sequence[nn.Module]):
-        super().__init__()
-        self.members = nn.ModuleList(members)
-        self.cfg = getattr(members[0], "cfg", None)  # the members' model config (resolved, e.g. num_joints)
-
-    def forward(self, b: Any, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
-        return mean_outputs([m(b, inputs=inputs) for m in self.members])
-
-
-class MirrorAverage(nn.Module):
-    """Test-time mirroring (``model.test_mirror``): the mean of the prediction of the scene and the mirrored-back
-    prediction of its mirror image (:func:`mtm.data.mirror_batch`), for a model trained on both (``train.mirror``)."""
-
-    def __init__(self, model: nn.Module, heading_frame: bool):
-        super().__init__()
-        self.model, self.heading_frame = model, heading_frame
-        self.cfg = getattr(model, "cfg", None)  # the model's config, as an unwrapped model has it
-
-    def forward(self, b: Any, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
-        plain = self.model(b, inputs=inputs)
-        out = dict(self.model(mirror_batch(b, self.heading_frame), inputs=inputs))
-        axis = mirror_axis(self.heading_frame)
-        out["traj"] = mirror_coords(out["traj"], axis, joints=False)  # (B, Tp, K, 2)
-        if "pose" in out:
-            out["pose"] = mirror_coords(out["pose"], axis, joints=True)  # (B, Tpp, J, 3)
-            out["pose_valid"] = out["pose_valid"][..., list(get_schema().mirrored_joints())]
-        return mean_outputs([plain, out])
-
-
-def mean_outputs(outs: Sequence[dict[str, Tensor]]) -> dict[str, Tensor]:
-    """The mean of several predictions of one batch; a pose joint counts as predicted where every one predicts it."""
-    mean = {k: torch.stack([o[k] for o in outs]).mean(0) for k in outs[0] if k != "pose_valid"}
-    if "pose_valid" in outs[0]:
-        mean["pose_valid"] = torch.stack([o["pose_valid"] for o in outs]).all(0)
-    return mean
+from ..checkpoint import load_checkpoint, save_atomic
+from ..config import Config, ConfigError
+from ..outputs import write_text_atomic
+from .loop import TrainData, train_one
 
 
 def member_config(cfg: Config, i: int) -> Config:
@@ -145,12 +103,10 @@ class _QueueLog:
 
 def _member(i: int, threads: int, parent: int, queue: Any, args: dict[str, Any]) -> None:
     """One member's training, in its own process; reports ("ok", summary) or ("error", the one-line message)."""
-    from .train import train
-
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
     torch.set_num_threads(threads)
     try:
-        queue.put((i, "ok", train(**args, log=_QueueLog(queue, i))))
+        queue.put((i, "ok", train_one(**args, log=_QueueLog(queue, i))))
     except UnihumotionError as e:
         queue.put((i, "error", str(e)))
         sys.exit(1)
@@ -170,9 +126,7 @@ def train_members(data: str | Path, cfg: Config, out: Path, *, init: str | Path 
                           "train.members = 1")
     if resume and not any((out / f"member-{i}" / "last.pt").is_file() for i in range(n)):
         raise ConfigError(f"--resume: no {out / 'member-0' / 'last.pt'} (or another member's) to resume from")
-    from .train import _TrainData
-
-    _TrainData.open(data, cfg, list(datasets) or cfg.train.datasets, setting or cfg.train.setting, verify)
+    TrainData.open(data, cfg, list(datasets) or cfg.train.datasets, setting or cfg.train.setting, verify)
     verify = False  # the shards are checked once, here: bad data is one line before any member starts
     threads = max(1, torch.get_num_threads() // n)
     ctx = mp.get_context("spawn")

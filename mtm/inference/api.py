@@ -19,10 +19,11 @@ import torch
 from unihumotion.errors import UnihumotionError
 from unihumotion.reader import WindowBatch
 
-from .checkpoint import load_checkpoint, model_from_checkpoint
-from .config import Config
-from .data import OBS_MODALITIES, prepare
-from .model import MultiTransmotion
+from ..checkpoint import load_checkpoint
+from ..config import Config
+from ..data import OBS_MODALITIES, prepare
+from ..model import MultiTransmotion
+from .loading import model_from_checkpoint
 from .predict import to_world, world_pose
 
 

@@ -33,9 +33,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ..config import MaskConfig, ModelConfig
+from ..data import Batch
 from .baselines import constant_velocity
-from .config import MaskConfig, ModelConfig
-from .data import Batch
 
 # token types; the trajectory/pose-3D ones go on to the social transformer
 TRAJ_OBS, TRAJ_QUERY, BOX3D, BOX2D, POSE3D_OBS, POSE3D_QUERY, POSE2D_OBS = range(7)

@@ -21,12 +21,12 @@ import torch
 
 from unihumotion.reader import UnifiedDataset, rotate_xy
 
-from .checkpoint import load_checkpoint, model_from_checkpoint
-from .config import ConfigError
-from .data import Batch, open_data, open_sources
-from .evaluate import batches
-from .outputs import check_writable, check_writable_folder, write_atomic
-from .scope import describe, scope_sources, trained_settings, without_split
+from ..checkpoint import load_checkpoint
+from ..config import ConfigError
+from ..data import Batch, batches, open_data, open_sources
+from ..outputs import check_writable, check_writable_folder, write_atomic
+from ..scope import describe, scope_sources, trained_settings, without_split
+from .loading import model_from_checkpoint
 
 FORMATS = ("parquet", "trajnetpp")
 

@@ -16,8 +16,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .config import ConfigError
-from .experiment import BASELINE_MODELS, Recipe, Task, recipe_from_dict
+from ..config import ConfigError
+from .recipe import BASELINE_MODELS, Recipe, Task, recipe_from_dict
 
 REF_STYLES = (":", "-.", (0, (1, 3)), (0, (5, 2, 1, 2, 1, 2)))  # published numbers, one line style each
 
@@ -262,7 +262,7 @@ def _plot(g: Group, path: Path) -> None:
     axes[-1].legend(fontsize=6, loc="best")
     fig.suptitle(f"{g.experiment} / {g.task}" + (" (--quick: synthetic smoke run)" if g.quick else ""), fontsize=10)
     fig.tight_layout()
-    from .outputs import write_atomic
+    from ..outputs import write_atomic
 
     write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
@@ -271,7 +271,7 @@ def _plot(g: Group, path: Path) -> None:
 def write_report(dirs: Sequence[str | Path], out: str | Path, command: str | None = None) -> list[Path]:
     """Tables (``OUT/report.md``) and plots (``OUT/<experiment>.<task>.png``) of every run under ``dirs``;
     returns the files written."""
-    from .outputs import check_writable_folder, write_text_atomic, writing
+    from ..outputs import check_writable_folder, write_text_atomic, writing
 
     results = collect(dirs)
     if not results:
