@@ -681,7 +681,13 @@ def navigate_run_cmd(predictor, checkpoint, episodes, seed, kind, humans, human_
     if as_json:
         click.echo(text, nl=False)
         return
-    s = summary
+    _echo_navigation(summary, predictor, seed, kind, humans, human_model)
+    if gif:
+        click.echo(f"wrote {gif}")
+
+
+def _echo_navigation(s: dict, predictor: str, seed: int, kind: str, humans: int, human_model: str) -> None:
+    """``mtm navigate run``'s summary as text: the rates with their 95 % intervals, then the paired difference."""
 
     def ci(key: str, scale: float = 1.0, fmt: str = ".3f") -> str:
         lo, hi = s[key] if s.get(key) else (float("nan"), float("nan"))
@@ -707,8 +713,6 @@ def navigate_run_cmd(predictor, checkpoint, episodes, seed, kind, humans, human_
             line += (f", time {v['time_diff']:+.2f} s ({v['time_diff_pct']:+.1f} %) [{v['time_diff_95ci'][0]:+.2f}, "
                      f"{v['time_diff_95ci'][1]:+.2f}] over {v['time_both_success']} episodes both completed")
         click.echo(line)
-    if gif:
-        click.echo(f"wrote {gif}")
 
 
 if __name__ == "__main__":

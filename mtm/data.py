@@ -165,9 +165,27 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
     angle = rng.uniform(0, 2 * math.pi, W) if (train and t.rotate and rng is not None) else np.zeros(W)
     if cfg.model.heading_frame and "traj" in raw:
         angle = np.mod(angle + heading_angle(raw["traj"], ok["traj"], To), 2 * math.pi)
-    rotating = bool(np.any(angle))
 
     J = cfg.model.resolved().num_joints
+    norm, pose_ref = _in_ego_frame(raw, ok, origin, angle, cfg, To)
+    for m in absent:  # the model sees them as before: zero inputs that are never valid (views, no allocation)
+        size = {"traj": (2,), "bbox3d": (7,), "bbox2d": (4,), "pose3d": (J, 3), "pose2d": (J, 2)}[m]
+        cells = (W, amask.shape[1], To + Tp)
+        norm[m] = np.broadcast_to(np.zeros((), np.float32), cells + size)
+        ok[m] = np.broadcast_to(np.zeros((), bool), cells + size[:-1] if len(size) > 1 else cells)
+    norm = {m: norm[m] for m in wanted if m in norm}  # the order the modalities were asked in
+
+    meta = {k: getattr(wb, k, None) for k in ("dataset", "split", "setting", "sequence", "ego", "start_frame")}
+    return _batch(norm, ok, amask, origin, angle, pose_ref, cfg, fps, To, Tp, meta)
+
+
+def _in_ego_frame(raw: dict[str, np.ndarray], ok: dict[str, np.ndarray], origin: np.ndarray, angle: np.ndarray,
+                  cfg: Config, To: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Every modality moved into the ego's frame (trajectories and 3D boxes about ``origin``, turned by
+    ``angle``; boxes in pixels and poses about their last observed value, or root-relative), NaN set to 0 with
+    ``ok`` (changed in place) saying what is valid; also the ego's 3D pose reference (W, J, 3)."""
+    W, J = len(origin), cfg.model.resolved().num_joints
+    rotating = bool(np.any(angle))
     norm: dict[str, np.ndarray] = {}
     pose_ref = np.full((W, J, 3), np.nan, np.float32)
     for m, v in raw.items():
@@ -177,7 +195,7 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
         elif m == "bbox2d":
             v = (v - _last_valid(v, ok[m], To)) * cfg.model.pixel_scale
         elif m in ("pose3d", "pose2d"):
-            if t.pose_mode == "root_relative":
+            if cfg.train.pose_mode == "root_relative":
                 v = v - v[..., :1, :]
                 ok[m] = ok[m] & ok[m][..., :1]
             else:
@@ -191,13 +209,14 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
                 v = rotate_xy(v, angle)
         ok[m] = ok[m] & np.isfinite(v).all(-1)
         norm[m] = np.nan_to_num(v)
-    for m in absent:  # the model sees them as before: zero inputs that are never valid (views, no allocation)
-        size = {"traj": (2,), "bbox3d": (7,), "bbox2d": (4,), "pose3d": (J, 3), "pose2d": (J, 2)}[m]
-        cells = (W, amask.shape[1], To + Tp)
-        norm[m] = np.broadcast_to(np.zeros((), np.float32), cells + size)
-        ok[m] = np.broadcast_to(np.zeros((), bool), cells + size[:-1] if len(size) > 1 else cells)
-    norm = {m: norm[m] for m in wanted if m in norm}  # the order the modalities were asked in
+    return norm, pose_ref
 
+
+def _batch(norm: dict[str, np.ndarray], ok: dict[str, np.ndarray], amask: np.ndarray, origin: np.ndarray,
+           angle: np.ndarray, pose_ref: np.ndarray, cfg: Config, fps: float, To: int, Tp: int,
+           meta: dict[str, Any]) -> Batch:
+    """The model's inputs (the observed frames; pose over its own history) and targets, as tensors."""
+    W, J = amask.shape[0], cfg.model.resolved().num_joints
     tpo, tpp = pose_frames(cfg, fps, To, Tp)
     if "pose3d" not in norm or not cfg.model.predict_pose:
         tpp = 0
@@ -216,7 +235,6 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
         y_pose_ok = torch.from_numpy(ok["pose3d"][:, 0, To:To + tpp].copy())
     else:
         y_pose, y_pose_ok = torch.zeros(W, 0, J, 3), torch.zeros(W, 0, J, dtype=torch.bool)
-    meta = {k: getattr(wb, k, None) for k in ("dataset", "split", "setting", "sequence", "ego", "start_frame")}
     return Batch(fps, To, Tp, tpo, tpp, torch.from_numpy(amask), x, valid, y_traj, y_traj_ok, y_pose, y_pose_ok,
                  torch.from_numpy(origin), torch.from_numpy(angle.astype(np.float32)), torch.from_numpy(pose_ref), meta)
 

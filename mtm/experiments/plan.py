@@ -157,115 +157,136 @@ def plan(recipe: Recipe, *, minutes: float | None = None, seeds: int | None = No
 
 def _build(r: Recipe, seeds: int | None, test_split: str, fp: Callable[[Sequence[str]], str], skip: set[str], *,
            scale: float, quick: bool, capped: bool, shipped: bool = True) -> tuple[list[Run], list[Unit]]:
-    where = r.where
+    b = _Builder(r, seeds, test_split, fp, scale=scale, quick=quick, capped=capped, shipped=shipped)
+    for tn, t in r.task.items():
+        if tn not in skip:
+            for v in r.variants_of(tn):
+                b.add_variant(tn, t, v)
+    return b.runs, sorted(b.units.values(), key=lambda u: u.init is not None)
 
-    def sizes_of(t: Task) -> list[int | None]:
+
+class _Builder:
+    """What :func:`_build` accumulates: the units (each once, by key), the pre-trainings by name, and the runs."""
+
+    def __init__(self, r: Recipe, seeds: int | None, test_split: str, fp: Callable[[Sequence[str]], str], *,
+                 scale: float, quick: bool, capped: bool, shipped: bool):
+        self.r, self.seeds, self.test_split, self.fp = r, seeds, test_split, fp
+        self.scale, self.quick, self.capped, self.shipped = scale, quick, capped, shipped
+        self.where = r.where
+        self.units: dict[str, Unit] = {}
+        self.pre_units: dict[str, Unit] = {}
+        self.runs: list[Run] = []
+        self.by_variant: dict[tuple[str, str], list[Run]] = {}
+
+    def sizes_of(self, t: Task) -> list[int | None]:
         if not t.sizes:
             return [None]
-        return list(QUICK_SIZES[:len(t.sizes)]) if quick else list(t.sizes)
+        return list(QUICK_SIZES[:len(t.sizes)]) if self.quick else list(t.sizes)
 
-    def seeds_of(v: Variant, t: Task) -> list[int]:
-        n = seeds or v.seeds or t.seeds or r.experiment.seeds  # --seeds, else the variant's, task's, recipe's
-        return list(range(min(n, QUICK_SEEDS) if quick else n))
+    def seeds_of(self, v: Variant, t: Task) -> list[int]:
+        n = self.seeds or v.seeds or t.seeds or self.r.experiment.seeds  # --seeds, else the variant's, task's, recipe's
+        return list(range(min(n, QUICK_SEEDS) if self.quick else n))
 
-    def overlays(*parts: tuple[str, dict[str, Any], dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
+    def overlays(self, *parts: tuple[str, dict[str, Any], dict[str, Any]]) -> list[tuple[str, dict[str, Any]]]:
         out = []
         for label, always, when_capped in parts:
             out.append((f"{label}.set", always))
-            if capped:
+            if self.capped:
                 out.append((f"{label}.capped", when_capped))
-        if quick:
+        if self.quick:
             out.append(("--quick", QUICK_SET))
         return out
 
-    units: dict[str, Unit] = {}
-
-    def unit(label: str, model: str, cfg: Config, datasets: list[str], setting: str, init: Unit | None,
+    def unit(self, label: str, model: str, cfg: Config, datasets: list[str], setting: str, init: Unit | None,
              mins: float, steps: int, share: float | None = None) -> Unit:
-        cfg.validate(f"{where}: {label}")
-        if quick:
+        cfg.validate(f"{self.where}: {label}")
+        if self.quick:
             mins, steps = 0.0, QUICK_STEPS
         spec = {"model": model, "config": _keyed(cfg, init is not None), "datasets": list(datasets), "setting": setting,
                 "init": init.key if init else None, "minutes": round(mins, 4), "max_steps": steps,
-                "data": fp(datasets)}
+                "data": self.fp(datasets)}
         u = Unit(label, model, cfg, list(datasets), setting, init, mins, steps, spec, _key(spec),
                  mins if share is None else share)
-        return units.setdefault(u.key, u)
+        return self.units.setdefault(u.key, u)
 
-    pre_units: dict[str, Unit] = {}
-
-    def pretrain(name: str) -> Unit:
-        if name not in pre_units:
-            p, label = r.pretrain[name], f"pretrain.{name}"
-            if p.weights and shipped:  # shipped weights (under --quick: the table trained for two steps)
+    def pretrain(self, name: str) -> Unit:
+        if name not in self.pre_units:
+            p, label = self.r.pretrain[name], f"pretrain.{name}"
+            if p.weights and self.shipped:  # shipped weights (under --quick: the table trained for two steps)
                 try:
-                    pre_units[name] = shipped_unit(p.weights)
+                    self.pre_units[name] = self.shipped_unit(p.weights)
                 except ConfigError as e:
-                    raise ConfigError(f"{where}: {label}.weights: {e} (mtm experiment {PRETRAINING} makes them)") from None
-                return pre_units[name]
-            cfg = _config(p.config, overlays((label, p.set, p.capped)), where, p.datasets, p.setting)
+                    raise ConfigError(f"{self.where}: {label}.weights: {e} (mtm experiment {PRETRAINING} makes "
+                                      "them)") from None
+                return self.pre_units[name]
+            cfg = _config(p.config, self.overlays((label, p.set, p.capped)), self.where, p.datasets, p.setting)
             cfg.train.seed = p.seed
-            pre_units[name] = unit(f"pretrain-{name}", "mtm", cfg, p.datasets, p.setting, None, p.minutes * scale,
-                                   p.steps if scale == 0 else 0)
-        return pre_units[name]
+            self.pre_units[name] = self.unit(f"pretrain-{name}", "mtm", cfg, p.datasets, p.setting, None,
+                                             p.minutes * self.scale, p.steps if self.scale == 0 else 0)
+        return self.pre_units[name]
 
-    def shipped_unit(name: str) -> Unit:
+    def shipped_unit(self, name: str) -> Unit:
         """The shipped weights NAME as a finished pre-training, keyed by the file's sha256."""
         path = checkpoint_path(name)
         ck = load_checkpoint(path)
         spec = {"weights": name, "sha256": sha256_file(path), "step": ck.get("step")}
         u = Unit(f"weights-{name}", "mtm", Config.from_dict(ck["config"]), list(ck.get("datasets") or []),
                  ck.get("setting") or "", None, 0.0, 0, spec, _key(spec), 0.0, weights=name)
-        return units.setdefault(u.key, u)
+        return self.units.setdefault(u.key, u)
 
-    runs: list[Run] = []
-    by_variant: dict[tuple[str, str], list[Run]] = {}
-    for tn, t in r.task.items():
-        if tn in skip:
-            continue
-        for v in r.variants_of(tn):
-            label = f"variant {v.name}"
-            ev = {"split": test_split, "dataset": t.dataset, "setting": t.setting, "scenes": t.eval_scenes,
-                  "windows": v.windows or t.windows, "inputs": list(v.inputs) or None,
-                  "pose_noise_std": v.pose_noise_std, "pose_keep_ratio": v.pose_keep_ratio,
-                  "checkpoint": v.checkpoint, "batch_size": QUICK_EVAL_BATCH if quick else t.batch_size,
-                  "max_batches": QUICK_EVAL_BATCHES if quick else 0}
-            todo: list[tuple[int | None, int | None, Unit | None, Config]] = []
-            parts = [(f"task.{tn}", t.set, t.capped), (label, v.set, v.capped)]
-            if v.model in BASELINE_MODELS:
-                base = v.config or t.config
-                cfg = _config(base, overlays(*parts), where, [t.dataset], t.setting) if base else Config()
-                todo.append((None, None, None, cfg))
-            elif v.model_of:
-                for src in by_variant[(tn, v.model_of)]:
-                    todo.append((src.n, src.seed, src.unit, src.cfg))
-            else:
-                for n in sizes_of(t):
-                    for s in seeds_of(v, t):
-                        cfg = _config(v.config or t.config, overlays(*parts), where, [t.dataset], t.setting)
-                        tc = cfg.train
-                        tc.seed, tc.subset, tc.subset_seed, tc.subset_scenes = s, n or 0, s, t.scenes
-                        if v.model == "lstm":  # trajectory only, one deterministic output
-                            cfg.model.modalities, cfg.model.predict_pose, cfg.model.k_modes = ["traj"], False, 1
-                        mins = share = (v.minutes or t.minutes) * scale
-                        steps = max(1, round((v.steps or t.steps) * scale)) if (v.steps or t.steps) and scale else 0
-                        if steps:  # a step budget: the same steps however loaded the machine, no time cap
-                            mins = 0.0
-                        u = unit(f"{v.model}-{t.dataset}", v.model, cfg, [t.dataset], t.setting,
-                                 pretrain(v.init) if v.init else None, mins, steps, share)
-                        todo.append((n, s, u, cfg))
-            for n, s, u, cfg in todo:
-                run_ev = {**ev, "test_mirror": True} if u is not None and cfg.model.test_mirror else ev
-                name = ".".join([r.name, tn, v.name] + ([f"n{n}"] if n is not None else [])
-                                + ([f"s{s}"] if s is not None else []))
-                check_name(name, "run name", where)
-                spec = {"experiment": r.name, "task": tn, "variant": v.name, "model": v.model, "n": n, "seed": s,
-                        "train": u.key if u else None, "eval": run_ev, "quick": quick, "data": fp([t.dataset]),
-                        "config": _keyed(cfg) if u is None else None}
-                run = Run(name, tn, v, n, s, u, cfg, run_ev, spec, _key(spec))
-                runs.append(run)
-                by_variant.setdefault((tn, v.name), []).append(run)
-    return runs, sorted(units.values(), key=lambda u: u.init is not None)
+    def eval_options(self, t: Task, v: Variant) -> dict[str, Any]:
+        """How a run of variant ``v`` on task ``t`` is scored (``mtm eval``'s options)."""
+        return {"split": self.test_split, "dataset": t.dataset, "setting": t.setting, "scenes": t.eval_scenes,
+                "windows": v.windows or t.windows, "inputs": list(v.inputs) or None,
+                "pose_noise_std": v.pose_noise_std, "pose_keep_ratio": v.pose_keep_ratio,
+                "checkpoint": v.checkpoint, "batch_size": QUICK_EVAL_BATCH if self.quick else t.batch_size,
+                "max_batches": QUICK_EVAL_BATCHES if self.quick else 0}
+
+    def trained(self, tn: str, t: Task, v: Variant) -> list[tuple[int | None, int | None, Unit | None, Config]]:
+        """(N, seed, unit, config) of every training of a learned variant, one per size and seed."""
+        parts = [(f"task.{tn}", t.set, t.capped), (f"variant {v.name}", v.set, v.capped)]
+        todo: list[tuple[int | None, int | None, Unit | None, Config]] = []
+        for n in self.sizes_of(t):
+            for s in self.seeds_of(v, t):
+                cfg = _config(v.config or t.config, self.overlays(*parts), self.where, [t.dataset], t.setting)
+                tc = cfg.train
+                tc.seed, tc.subset, tc.subset_seed, tc.subset_scenes = s, n or 0, s, t.scenes
+                if v.model == "lstm":  # trajectory only, one deterministic output
+                    cfg.model.modalities, cfg.model.predict_pose, cfg.model.k_modes = ["traj"], False, 1
+                mins = share = (v.minutes or t.minutes) * self.scale
+                budget = v.steps or t.steps
+                steps = max(1, round(budget * self.scale)) if budget and self.scale else 0
+                if steps:  # a step budget: the same steps however loaded the machine, no time cap
+                    mins = 0.0
+                u = self.unit(f"{v.model}-{t.dataset}", v.model, cfg, [t.dataset], t.setting,
+                              self.pretrain(v.init) if v.init else None, mins, steps, share)
+                todo.append((n, s, u, cfg))
+        return todo
+
+    def add_variant(self, tn: str, t: Task, v: Variant) -> None:
+        """The runs of variant ``v`` on task ``tn``: a baseline's one, another variant's models re-scored
+        (``model_of``), or one per trained size and seed."""
+        ev = self.eval_options(t, v)
+        if v.model in BASELINE_MODELS:
+            base = v.config or t.config
+            parts = [(f"task.{tn}", t.set, t.capped), (f"variant {v.name}", v.set, v.capped)]
+            cfg = _config(base, self.overlays(*parts), self.where, [t.dataset], t.setting) if base else Config()
+            todo: list[tuple[int | None, int | None, Unit | None, Config]] = [(None, None, None, cfg)]
+        elif v.model_of:
+            todo = [(src.n, src.seed, src.unit, src.cfg) for src in self.by_variant[(tn, v.model_of)]]
+        else:
+            todo = self.trained(tn, t, v)
+        for n, s, u, cfg in todo:
+            run_ev = {**ev, "test_mirror": True} if u is not None and cfg.model.test_mirror else ev
+            name = ".".join([self.r.name, tn, v.name] + ([f"n{n}"] if n is not None else [])
+                            + ([f"s{s}"] if s is not None else []))
+            check_name(name, "run name", self.where)
+            spec = {"experiment": self.r.name, "task": tn, "variant": v.name, "model": v.model, "n": n, "seed": s,
+                    "train": u.key if u else None, "eval": run_ev, "quick": self.quick, "data": self.fp([t.dataset]),
+                    "config": _keyed(cfg) if u is None else None}
+            run = Run(name, tn, v, n, s, u, cfg, run_ev, spec, _key(spec))
+            self.runs.append(run)
+            self.by_variant.setdefault((tn, v.name), []).append(run)
 
 
 def describe(p: Plan) -> list[str]:

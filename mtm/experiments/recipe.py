@@ -32,6 +32,7 @@ A recipe is a TOML file (the shipped ones are ``mtm/experiments/NAME.toml``) wit
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -173,15 +174,25 @@ def recipe_from_dict(raw: dict[str, Any], name: str, where: str) -> Recipe:
 
 
 def _check_recipe(r: Recipe) -> None:
-    where = r.where
-
-    def need(ok: bool, msg: str) -> None:
-        if not ok:
-            raise ConfigError(f"{where}: {msg}")
-
+    """Every table of ``r`` checked; the first problem is one line naming the recipe file and the key."""
+    need = _needing(r.where)
     need(r.experiment.seeds >= 1, "experiment.seeds must be >= 1")
     need(bool(r.task), "no [task.NAME] table: a recipe needs at least one task")
     need(bool(r.variant), "no [[variant]]: a recipe needs at least one variant")
+    _check_pretrainings(r)
+    _check_tasks(r)
+    _check_variants(r)
+
+
+def _needing(where: str) -> Callable[[bool, str], None]:
+    def need(ok: bool, msg: str) -> None:
+        if not ok:
+            raise ConfigError(f"{where}: {msg}")
+    return need
+
+
+def _check_pretrainings(r: Recipe) -> None:
+    where, need = r.where, _needing(r.where)
     for name, p in r.pretrain.items():
         pre = f"pretrain.{name}"
         need(bool(p.config), f"{pre}.config is required (a shipped config name or a TOML path)")
@@ -193,6 +204,10 @@ def _check_recipe(r: Recipe) -> None:
         need(p.minutes > 0 or bool(p.weights),
              f"{pre}.minutes must be > 0 (its training minutes at the default budget), or name shipped weights")
         need(p.steps >= 0 and p.seed >= 0, f"{pre}.steps and {pre}.seed must be >= 0")
+
+
+def _check_tasks(r: Recipe) -> None:
+    where, need = r.where, _needing(r.where)
     for name, t in r.task.items():
         pre = f"task.{name}"
         check_name(t.dataset, f"{pre}.dataset", where)
@@ -215,6 +230,10 @@ def _check_recipe(r: Recipe) -> None:
                  f"of this task ({', '.join(names)})")
             need(bool(c.metric) and c.factor > 0 and c.n_min >= 0 and c.n_max >= 0,
                  f"{pre}.claim[{i}]: metric is required, factor must be > 0, n_min and n_max >= 0")
+
+
+def _check_variants(r: Recipe) -> None:
+    where, need = r.where, _needing(r.where)
     seen: dict[tuple[str, str], int] = {}
     for i, v in enumerate(r.variant):
         pre = f"variant[{i}] ({v.name})"

@@ -206,52 +206,17 @@ def _plot(g: Group, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     t = g.spec
-    rows = g.rows()
     if t.plot == "horizon":
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         axes = [ax]
-        x = [float(m.split(".")[-1]) if m.split(".")[-1].replace(".", "").isdigit() else i
-             for i, m in enumerate(t.metrics)]
-        for variant, n, rs in rows:
-            stats = [g.value(variant, n, m) for m in t.metrics]
-            means = [s[0] if s[0] is not None else math.nan for s in stats]
-            sds = [s[1] or 0.0 for s in stats]
-            style = "--" if variant == t.floor else "-"
-            label = variant + (f" N={n}" if n is not None else "") + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")
-            ax.errorbar(x, means, yerr=sds, fmt=style + "o", ms=3, capsize=2, label=label)
-        for i, ref in enumerate(ref for ref in t.reference if ref.plot):
-            ys = [ref.values.get(m, math.nan) for m in t.metrics]
-            ax.plot(x, ys, REF_STYLES[i % len(REF_STYLES)], color="gray", label=ref.name)
-        ax.set_xlabel("horizon" + (" (ms)" if all(isinstance(v, float) for v in x) else ""))
-        ax.set_ylabel(t.ylabel or ("MPJPE (mm)" if "mpjpe" in t.metrics[0] else g.labels[0]))
+        _plot_horizons(g, ax)
     else:
         metrics = t.metrics[:4]
-        fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.8), squeeze=False)
-        axes = list(axes[0])
+        fig, grid = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.8), squeeze=False)
+        axes = list(grid[0])
         for ax, m, label in zip(axes, metrics, g.labels):
+            (_plot_by_n if t.plot == "n" else _plot_bars)(g, ax, m)
             floor = g.floor(m)
-            if t.plot == "n":
-                for variant in dict.fromkeys(v for v, n, _ in rows if n is not None):
-                    ns = sorted({n for v, n, _ in rows if v == variant and n is not None})
-                    st = [g.value(variant, n, m) for n in ns]
-                    ax.errorbar(ns, [s[0] if s[0] is not None else math.nan for s in st], yerr=[s[1] or 0 for s in st],
-                                fmt="-o", ms=3, capsize=3, label=variant)
-                    for n, s in zip(ns, st):
-                        ax.scatter([n] * len(s[2]), s[2], s=8, alpha=0.4, color=ax.lines[-1].get_color())
-                ns = sorted({n for _, n, _ in rows if n is not None})
-                if ns:
-                    ax.set_xscale("log")
-                    ax.set_xticks(ns, [str(n) for n in ns])
-                    ax.minorticks_off()
-                ax.set_xlabel("N (training samples)")
-            else:
-                names = [v + (f"\nN={n}" if n is not None else "") for v, n, _ in rows]
-                st = [g.value(v, n, m) for v, n, _ in rows]
-                ax.bar(range(len(rows)), [s[0] if s[0] is not None else 0 for s in st], yerr=[s[1] or 0 for s in st],
-                       capsize=3, color=["lightgray" if v == t.floor else "C0" for v, _, _ in rows])
-                for i, s in enumerate(st):
-                    ax.scatter([i] * len(s[2]), s[2], s=8, color="k", zorder=3)
-                ax.set_xticks(range(len(rows)), names, rotation=30, ha="right", fontsize=7)
             if floor is not None:
                 ax.axhline(floor, ls="--", color="gray", label=f"{t.floor} (floor)")
             for i, ref in enumerate(ref for ref in t.reference if ref.plot and m in ref.values):
@@ -266,6 +231,55 @@ def _plot(g: Group, path: Path) -> None:
 
     write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110))
     plt.close(fig)
+
+
+def _plot_horizons(g: Group, ax: Any) -> None:
+    """One line per variant (and N) over the metrics taken as horizons, with the references."""
+    t = g.spec
+    x = [float(m.split(".")[-1]) if m.split(".")[-1].replace(".", "").isdigit() else i
+         for i, m in enumerate(t.metrics)]
+    for variant, n, rs in g.rows():
+        stats = [g.value(variant, n, m) for m in t.metrics]
+        means = [s[0] if s[0] is not None else math.nan for s in stats]
+        sds = [s[1] or 0.0 for s in stats]
+        style = "--" if variant == t.floor else "-"
+        label = variant + (f" N={n}" if n is not None else "") + (f" ({len(rs)} seeds)" if len(rs) > 1 else "")
+        ax.errorbar(x, means, yerr=sds, fmt=style + "o", ms=3, capsize=2, label=label)
+    for i, ref in enumerate(ref for ref in t.reference if ref.plot):
+        ys = [ref.values.get(m, math.nan) for m in t.metrics]
+        ax.plot(x, ys, REF_STYLES[i % len(REF_STYLES)], color="gray", label=ref.name)
+    ax.set_xlabel("horizon" + (" (ms)" if all(isinstance(v, float) for v in x) else ""))
+    ax.set_ylabel(t.ylabel or ("MPJPE (mm)" if "mpjpe" in t.metrics[0] else g.labels[0]))
+
+
+def _plot_by_n(g: Group, ax: Any, m: str) -> None:
+    """Metric ``m`` against the training size N, one line per variant, each seed a dot."""
+    rows = g.rows()
+    for variant in dict.fromkeys(v for v, n, _ in rows if n is not None):
+        ns = sorted({n for v, n, _ in rows if v == variant and n is not None})
+        st = [g.value(variant, n, m) for n in ns]
+        ax.errorbar(ns, [s[0] if s[0] is not None else math.nan for s in st], yerr=[s[1] or 0 for s in st],
+                    fmt="-o", ms=3, capsize=3, label=variant)
+        for n, s in zip(ns, st):
+            ax.scatter([n] * len(s[2]), s[2], s=8, alpha=0.4, color=ax.lines[-1].get_color())
+    ns = sorted({n for _, n, _ in rows if n is not None})
+    if ns:
+        ax.set_xscale("log")
+        ax.set_xticks(ns, [str(n) for n in ns])
+        ax.minorticks_off()
+    ax.set_xlabel("N (training samples)")
+
+
+def _plot_bars(g: Group, ax: Any, m: str) -> None:
+    """Metric ``m`` as one bar per variant (and N), each seed a dot."""
+    rows = g.rows()
+    names = [v + (f"\nN={n}" if n is not None else "") for v, n, _ in rows]
+    st = [g.value(v, n, m) for v, n, _ in rows]
+    ax.bar(range(len(rows)), [s[0] if s[0] is not None else 0 for s in st], yerr=[s[1] or 0 for s in st],
+           capsize=3, color=["lightgray" if v == g.spec.floor else "C0" for v, _, _ in rows])
+    for i, s in enumerate(st):
+        ax.scatter([i] * len(s[2]), s[2], s=8, color="k", zorder=3)
+    ax.set_xticks(range(len(rows)), names, rotation=30, ha="right", fontsize=7)
 
 
 def write_report(dirs: Sequence[str | Path], out: str | Path, command: str | None = None) -> list[Path]:

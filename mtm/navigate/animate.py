@@ -38,11 +38,7 @@ def write_gif(path: str | Path, episode: Episode, result: EpisodeResult, predict
     humans = episode.humans[:steps]
     lim = max(5.0, float(np.abs(humans).max()) + 0.5, float(np.abs(robot).max()) + 0.5)
     fig, ax = plt.subplots(figsize=(5, 5))
-    ax.set_xlim(-lim, lim)
-    ax.set_ylim(-lim, lim)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    ax.set(xlim=(-lim, lim), ylim=(-lim, lim), aspect="equal", xlabel="x (m)", ylabel="y (m)")
     ax.plot(*episode.robot_goal, marker="*", color=GOAL_COLOUR, markersize=16, linestyle="none", label="goal")
     men = [ax.add_patch(Circle((0, 0), RADIUS, color=HUMAN_COLOUR, alpha=0.8)) for _ in range(humans.shape[1])]
     bot = ax.add_patch(Circle((0, 0), RADIUS, color=ROBOT_COLOUR, alpha=0.9))
@@ -50,8 +46,7 @@ def write_gif(path: str | Path, episode: Episode, result: EpisodeResult, predict
     tracks = LineCollection([], linewidths=2)
     ax.add_collection(tracks)
     title = ax.set_title("")
-    handles = [Circle((0, 0), 0.1, color=HUMAN_COLOUR), Circle((0, 0), 0.1, color=ROBOT_COLOUR),
-               ax.lines[0]]
+    handles = [Circle((0, 0), 0.1, color=HUMAN_COLOUR), Circle((0, 0), 0.1, color=ROBOT_COLOUR), ax.lines[0]]
     labels = ["humans", "robot", "goal"]
     if any(p is not None for p in result.predictions):
         handles.append(plt.Line2D([], [], color=HUMAN_COLOUR, linewidth=2, alpha=0.5))
@@ -63,15 +58,8 @@ def write_gif(path: str | Path, episode: Episode, result: EpisodeResult, predict
             c.center = (float(p[0]), float(p[1]))
         bot.center = (float(robot[k][0]), float(robot[k][1]))
         trail.set_data(robot[: k + 1, 0], robot[: k + 1, 1])
-        pred = result.predictions[k] if k < len(result.predictions) else None
-        segs, colours = [], []
-        if pred is not None:
-            for i, fut in enumerate(pred):
-                pts = np.concatenate([humans[k][i][None], fut])  # now, then the predicted positions
-                pts = pts[np.isfinite(pts).all(1)]
-                for j in range(len(pts) - 1):
-                    segs.append(pts[j:j + 2])
-                    colours.append((0.12, 0.47, 0.71, 0.85 * (1 - j / max(len(pts) - 1, 1)) + 0.05))
+        segs, colours = _predicted_segments(result.predictions[k] if k < len(result.predictions) else None,
+                                            humans[k])
         tracks.set_segments(segs)
         tracks.set_color(colours)
         end = f" - {result.outcome}" if k == steps - 1 else ""
@@ -85,3 +73,16 @@ def write_gif(path: str | Path, episode: Episode, result: EpisodeResult, predict
     finally:
         plt.close(fig)
     return steps
+
+
+def _predicted_segments(pred: np.ndarray | None, now: np.ndarray) -> tuple[list[np.ndarray], list[tuple]]:
+    """Each human's predicted track from where it is ``now`` as line segments, fading with the horizon."""
+    segs, colours = [], []
+    if pred is not None:
+        for i, fut in enumerate(pred):
+            pts = np.concatenate([now[i][None], fut])  # now, then the predicted positions
+            pts = pts[np.isfinite(pts).all(1)]
+            for j in range(len(pts) - 1):
+                segs.append(pts[j:j + 2])
+                colours.append((0.12, 0.47, 0.71, 0.85 * (1 - j / max(len(pts) - 1, 1)) + 0.05))
+    return segs, colours

@@ -112,6 +112,28 @@ def _member(i: int, threads: int, parent: int, queue: Any, args: dict[str, Any])
         sys.exit(1)
 
 
+def _run_members(procs: list[Any], queue: Any, log: Callable[[int, str], None]) -> dict[int, tuple[str, Any]]:
+    """Start the member processes, pass their log lines on, and collect each one's report until all have
+    reported or none is left alive (a member killed, or crashed with its traceback printed, reports nothing)."""
+    for p in procs:
+        p.start()
+    reports: dict[int, tuple[str, Any]] = {}
+    while len(reports) < len(procs):
+        if not any(p.is_alive() for p in procs) and queue.empty():
+            break
+        try:
+            i, status, payload = queue.get(timeout=1.0)
+        except queue_mod.Empty:
+            continue
+        if status == "log":
+            log(i, payload)
+        else:
+            reports[i] = (status, payload)
+    for p in procs:
+        p.join()
+    return reports
+
+
 def train_members(data: str | Path, cfg: Config, out: Path, *, init: str | Path | None, resume: bool, setting: str,
                   datasets: Sequence[str], max_steps: int, max_minutes: float, progress: bool | None,
                   stop_after: int, log: Any, verify: bool,
@@ -139,22 +161,8 @@ def train_members(data: str | Path, cfg: Config, out: Path, *, init: str | Path 
                 "max_steps": max_steps, "max_minutes": max_minutes, "progress": progress if i == 0 else False,
                 "stop_after": stop_after, "verify": verify, "build": build}
         procs.append(ctx.Process(target=_member, args=(i, threads, os.getpid(), queue, args)))
-    for p in procs:
-        p.start()
-    reports: dict[int, tuple[str, Any]] = {}
-    while len(reports) < n:
-        if not any(p.is_alive() for p in procs) and queue.empty():
-            break  # a member died without a word (killed, or a crash whose traceback it printed)
-        try:
-            i, status, payload = queue.get(timeout=1.0)
-        except queue_mod.Empty:
-            continue
-        if status == "log":
-            log(f"member {i} of {n} ({threads} thread{'s' if threads > 1 else ''}, {out / f'member-{i}'}): {payload}")
-        else:
-            reports[i] = (status, payload)
-    for p in procs:
-        p.join()
+    reports = _run_members(procs, queue, lambda i, m: log(
+        f"member {i} of {n} ({threads} thread{'s' if threads > 1 else ''}, {out / f'member-{i}'}): {m}"))
     for i in range(n):
         status, payload = reports.get(i, ("error", f"exited with code {procs[i].exitcode} without a result"))
         if status == "error":
