@@ -9,8 +9,10 @@ each problem is one line naming the file and the key.
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
@@ -124,7 +126,6 @@ class ModelConfig:
     pose_pred_seconds: float = 1.0  # pose predicted over the first N s of the future, 0 = whole horizon
     pixel_scale: float = 0.01  # 2D boxes and 2D pose (pixels) are multiplied by this
     cv_anchor: bool = True  # trajectory modes are offsets from the ego's constant-velocity extrapolation
-    anchor_time_scale: bool = False  # with cv_anchor: offsets = head output x seconds ahead (a mean-velocity correction)
     heading_frame: bool = True  # rotate each scene so the ego's last observed step points along +x (train and eval)
     # 0: one pose query per (future frame, joint), as the paper. N > 0: one query per joint, whose head gives that
     # joint's offsets from its last observed position at N knots evenly spread over the predicted horizon (linear in
@@ -132,9 +133,9 @@ class ModelConfig:
     pose_query_knots: int = 0
     # 0: one observed pose token per (frame, joint), as the paper. N > 0: one per joint, carrying its last observed
     # position and its offsets from it at N times back over the pose observation (pose_obs_seconds), spaced
-    # quadratically (denser near the present): a long history for the price of one token per joint
+    # quadratically (denser near the present), each divided by its time back (the joint's mean velocity since then,
+    # m/s): a long history for the price of one token per joint
     pose_history_knots: int = 0
-    pose_history_rates: bool = False  # history offsets divided by their time back (mean velocities, m/s)
     # with pose_query_knots: each joint's query also carries the motion that followed the past 0.4 s segments most
     # like the last 0.4 s (a softmax over their distances, as HRI's motion attention but without learned keys), and
     # the head adds that motion with a learned gain per knot (from 0): what a repeating motion did after its last cycle
@@ -209,6 +210,55 @@ class TrainConfig:
     init_heads: str = "mode_mean"
 
 
+@dataclass(frozen=True)
+class Removed:
+    """A config field this version no longer has: the value its one code path now always takes, the result that
+    retired the other, and what a config or checkpoint asking for the other is to be retrained with."""
+
+    kept: Any
+    retired_by: str
+    retrain: str
+    # whether the field decided anything in a config (its raw tables): where it did not, any value of it is taken
+    acts: Callable[[dict[str, Any]], bool] = lambda raw: True
+
+
+def _history_acts(raw: dict[str, Any]) -> bool:
+    model = raw.get("model")
+    return not isinstance(model, dict) or model.get("pose_history_knots", 0) != 0
+
+
+# Fields removed in issue 29 (docs/results.md, "Options removed (issue 29)"), the one list of them. A checkpoint or
+# config that names one at its kept value, or where it did not act, loads with it dropped; any other value is one
+# line. The experiment keys put them back at the recorded value (mtm.experiments.plan._keyed).
+REMOVED: dict[tuple[str, str], Removed] = {
+    ("model", "anchor_time_scale"): Removed(
+        False, "docs/results.md, Real data at CPU scale, run J: ADE / FDE 0.472 / 1.007 against run I's 0.471 / 1.002 "
+        "on the held-out Trajnet++ file", "the offsets from constant velocity as they are, not scaled by the time "
+        "ahead (no model.anchor_time_scale)"),
+    ("model", "pose_history_rates"): Removed(
+        True, "docs/results.md, Human3.6M, the second round on S9: 117.0 mm at 1000 ms with the history as mean "
+        "velocities against 117.8 as offsets (both mirrored, 3,000 steps)", "the pose history as mean velocities "
+        "(no model.pose_history_rates)", acts=_history_acts),
+}
+
+
+def _without_removed(raw: dict[str, Any], where: str) -> dict[str, Any]:
+    """``raw`` less the :data:`REMOVED` fields, each at its kept value or where it did not act; any other value is
+    one line naming the field, the result that retired it and what to retrain with."""
+    out = dict(raw)
+    for (table, name), r in REMOVED.items():
+        part = out.get(table)
+        if not isinstance(part, dict) or name not in part:
+            continue
+        value = part[name]
+        if r.acts(raw) and not (type(value) is type(r.kept) and value == r.kept):
+            shown = json.dumps(value) if isinstance(value, bool | int | float | str) else _show(value)
+            raise ConfigError(f"{where}: {table}.{name} = {shown} was removed in this version (the result that "
+                              f"retired it: {r.retired_by}); retrain with {r.retrain}")
+        out[table] = {k: v for k, v in part.items() if k != name}
+    return out
+
+
 @dataclass
 class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -220,11 +270,14 @@ class Config:
 
     @staticmethod
     def from_dict(raw: dict[str, Any], where: str = "config") -> Config:
+        """A checked config from its tables; a field of :data:`REMOVED` is dropped at its kept value (an old
+        checkpoint's config names every field it had) and refused at any other."""
         known = {"model": ModelConfig, "mask": MaskConfig, "train": TrainConfig}
         parts: dict[str, Any] = {}
         for key in raw:
             if key not in known:
                 raise ConfigError(f"{where}: unknown table [{key}]; known: {', '.join(known)}")
+        raw = _without_removed(raw, where)
         for name, cls in known.items():
             parts[name] = dataclass_from_table(cls, raw.get(name, {}), name, where)
         cfg = Config(**parts)
@@ -239,74 +292,89 @@ class Config:
         for prefix in ("model", "mask", "train"):
             _check_fields(getattr(self, prefix), prefix, where)
         m, k, t = self.model, self.mask, self.train
-        schema = get_schema()
-        checks = [
-            (m.n_heads >= 1, "model.n_heads must be >= 1"),
-            (m.d_model > 0 and m.n_heads >= 1 and m.d_model % m.n_heads == 0,
-             "model.d_model must be a positive multiple of n_heads"),
-            (m.d_model <= 16384 and m.d_ff <= 65536, "model.d_model must be <= 16384 and model.d_ff <= 65536"),
-            (m.d_ff >= 1, "model.d_ff must be >= 1"),
-            (m.cmt_layers >= 0 and m.social_layers >= 1, "model.social_layers must be >= 1, cmt_layers >= 0"),
-            (m.cmt_layers <= 256 and m.social_layers <= 256, "model.cmt_layers and social_layers must be <= 256"),
-            (1 <= m.k_modes <= 1024, "model.k_modes must be in [1, 1024]"),
-            (m.num_joints in (0, schema.num_joints), f"model.num_joints must be 0 or the schema's {schema.num_joints}"),
-            (0 <= m.max_fps <= 1000, "model.max_fps must be in [0, 1000] (0 = the schema's)"),
-            (m.max_obs_seconds <= 3600 and m.max_pred_seconds <= 3600, "model.max_obs/pred_seconds must be <= 3600"),
-            (1 <= m.max_agents <= 4096, "model.max_agents must be in [1, 4096]"),
-            (m.pose_obs_seconds >= 0 and m.pose_pred_seconds >= 0, "model.pose_obs/pred_seconds must be >= 0"),
-            (m.pose_query_knots >= 0, "model.pose_query_knots must be >= 0"),
-            (m.pose_history_knots >= 0, "model.pose_history_knots must be >= 0"),
-            (not m.pose_retrieval or m.pose_query_knots > 0, "model.pose_retrieval needs model.pose_query_knots > 0"),
-            (m.predict_traj or (m.predict_pose and "pose3d" in m.modalities),
-             "model.predict_traj = false needs model.predict_pose and pose3d in model.modalities"),
-            (m.predict_traj or t.w_traj == t.w_score == 0,
-             "model.predict_traj = false leaves nothing for train.w_traj and w_score: set both to 0"),
-            (m.pixel_scale > 0, "model.pixel_scale must be > 0"),
-            (0.0 <= m.dropout < 1.0, "model.dropout must be in [0, 1)"),
-            (set(m.modalities) <= set(MODALITIES) and "traj" in m.modalities,
-             f"model.modalities must include traj and be among {', '.join(MODALITIES)}"),
-            (m.max_obs_seconds > 0 and m.max_pred_seconds > 0, "model.max_obs/pred_seconds must be > 0"),
-            (m.max_agents >= 1 + t.neighbours, "model.max_agents must be >= 1 + train.neighbours"),
-            (0.0 <= k.spatial_min <= k.spatial_max <= 1.0, "mask.spatial_min <= spatial_max in [0, 1]"),
-            (0.0 <= k.temporal_ratio < 1.0, "mask.temporal_ratio must be in [0, 1)"),
-            (0.0 <= k.modality_drop_prob <= 1.0, "mask.modality_drop_prob must be in [0, 1]"),
-            (t.batch_size >= 1 and t.epochs >= 1, "train.batch_size and train.epochs must be >= 1"),
-            (t.lr > 0, "train.lr must be > 0"),
-            (t.pose_mode in ("displacement", "root_relative"), "train.pose_mode: displacement or root_relative"),
-            (not t.weights or len(t.weights) == len(t.datasets), "train.weights needs one weight per dataset"),
-            (all(w >= 0 for w in t.weights), "train.weights must be >= 0"),
-            (not t.weights or sum(t.weights) > 0, "train.weights must not all be 0"),
-            (t.neighbours >= 0, "train.neighbours must be >= 0"),
-            (0.0 <= t.lr_drop_fraction <= 1.0, "train.lr_drop_fraction must be in [0, 1]"),
-            (t.lr_drop_factor > 0, "train.lr_drop_factor must be > 0"),
-            (t.grad_clip > 0, "train.grad_clip must be > 0"),
-            (not t.mirror or not {"bbox2d", "bbox3d"} & set(m.modalities),
-             "train.mirror handles traj, pose3d and pose2d only: drop the bbox modalities or the mirror"),
-            (not m.test_mirror or not {"bbox2d", "bbox3d"} & set(m.modalities),
-             "model.test_mirror handles traj, pose3d and pose2d only: drop the bbox modalities or the mirror"),
-            (not m.test_mirror or m.k_modes == 1, "model.test_mirror averages two trajectory predictions, which "
-             "needs model.k_modes = 1"),
-            (t.seed >= 0, "train.seed must be >= 0"),
-            (1 <= t.members <= 64, "train.members must be in 1..64"),
-            (t.members == 1 or m.k_modes == 1, "train.members > 1 averages the members' trajectories, which needs "
-             "model.k_modes = 1"),
-            (0.0 <= t.ema_decay < 1.0, "train.ema_decay must be in [0, 1) (0 = no weight average)"),
-            (min(t.w_traj, t.w_score, t.w_pose) >= 0, "train.w_traj, w_score and w_pose must be >= 0"),
-            (t.val_every >= 1 and t.log_every >= 1, "train.val_every and train.log_every must be >= 1"),
-            (min(t.val_batches, t.save_every, t.max_steps) >= 0, "train.val_batches, save_every and max_steps "
-             "must be >= 0"),
-            (t.max_minutes >= 0, "train.max_minutes must be >= 0"),
-            (t.subset >= 0 and t.subset_seed >= 0, "train.subset and train.subset_seed must be >= 0"),
-            (0.0 <= t.holdout < 1.0, "train.holdout must be in [0, 1)"),
-            (t.init_heads in INIT_HEADS, f"train.init_heads must be one of {', '.join(INIT_HEADS)}"),
-        ]
-        for ok, msg in checks:
+        for ok, msg in [*_model_checks(m, t), *_mask_checks(k), *_train_checks(t, m)]:
             if not ok:
                 raise ConfigError(f"{where}: {msg}")
         for key, names in (("train.datasets", t.datasets), ("train.setting", [t.setting] if t.setting else []),
                            ("train.train_split", [t.train_split]), ("train.val_split", [t.val_split])):
             for n in names:
                 check_name(n, key, where)
+
+
+def _model_checks(m: ModelConfig, t: TrainConfig) -> list[tuple[bool, str]]:
+    """The model's ranges (and those it shares with the training), each with its message, in order."""
+    schema = get_schema()
+    return [
+        (m.n_heads >= 1, "model.n_heads must be >= 1"),
+        (m.d_model > 0 and m.n_heads >= 1 and m.d_model % m.n_heads == 0,
+         "model.d_model must be a positive multiple of n_heads"),
+        (m.d_model <= 16384 and m.d_ff <= 65536, "model.d_model must be <= 16384 and model.d_ff <= 65536"),
+        (m.d_ff >= 1, "model.d_ff must be >= 1"),
+        (m.cmt_layers >= 0 and m.social_layers >= 1, "model.social_layers must be >= 1, cmt_layers >= 0"),
+        (m.cmt_layers <= 256 and m.social_layers <= 256, "model.cmt_layers and social_layers must be <= 256"),
+        (1 <= m.k_modes <= 1024, "model.k_modes must be in [1, 1024]"),
+        (m.num_joints in (0, schema.num_joints), f"model.num_joints must be 0 or the schema's {schema.num_joints}"),
+        (0 <= m.max_fps <= 1000, "model.max_fps must be in [0, 1000] (0 = the schema's)"),
+        (m.max_obs_seconds <= 3600 and m.max_pred_seconds <= 3600, "model.max_obs/pred_seconds must be <= 3600"),
+        (1 <= m.max_agents <= 4096, "model.max_agents must be in [1, 4096]"),
+        (m.pose_obs_seconds >= 0 and m.pose_pred_seconds >= 0, "model.pose_obs/pred_seconds must be >= 0"),
+        (m.pose_query_knots >= 0, "model.pose_query_knots must be >= 0"),
+        (m.pose_history_knots >= 0, "model.pose_history_knots must be >= 0"),
+        (not m.pose_retrieval or m.pose_query_knots > 0, "model.pose_retrieval needs model.pose_query_knots > 0"),
+        (m.predict_traj or (m.predict_pose and "pose3d" in m.modalities),
+         "model.predict_traj = false needs model.predict_pose and pose3d in model.modalities"),
+        (m.predict_traj or t.w_traj == t.w_score == 0,
+         "model.predict_traj = false leaves nothing for train.w_traj and w_score: set both to 0"),
+        (m.pixel_scale > 0, "model.pixel_scale must be > 0"),
+        (0.0 <= m.dropout < 1.0, "model.dropout must be in [0, 1)"),
+        (set(m.modalities) <= set(MODALITIES) and "traj" in m.modalities,
+         f"model.modalities must include traj and be among {', '.join(MODALITIES)}"),
+        (m.max_obs_seconds > 0 and m.max_pred_seconds > 0, "model.max_obs/pred_seconds must be > 0"),
+        (m.max_agents >= 1 + t.neighbours, "model.max_agents must be >= 1 + train.neighbours"),
+    ]
+
+
+def _mask_checks(k: MaskConfig) -> list[tuple[bool, str]]:
+    return [
+        (0.0 <= k.spatial_min <= k.spatial_max <= 1.0, "mask.spatial_min <= spatial_max in [0, 1]"),
+        (0.0 <= k.temporal_ratio < 1.0, "mask.temporal_ratio must be in [0, 1)"),
+        (0.0 <= k.modality_drop_prob <= 1.0, "mask.modality_drop_prob must be in [0, 1]"),
+    ]
+
+
+def _train_checks(t: TrainConfig, m: ModelConfig) -> list[tuple[bool, str]]:
+    """The training's ranges (and the mirroring and ensembles' needs of the model), each with its message."""
+    return [
+        (t.batch_size >= 1 and t.epochs >= 1, "train.batch_size and train.epochs must be >= 1"),
+        (t.lr > 0, "train.lr must be > 0"),
+        (t.pose_mode in ("displacement", "root_relative"), "train.pose_mode: displacement or root_relative"),
+        (not t.weights or len(t.weights) == len(t.datasets), "train.weights needs one weight per dataset"),
+        (all(w >= 0 for w in t.weights), "train.weights must be >= 0"),
+        (not t.weights or sum(t.weights) > 0, "train.weights must not all be 0"),
+        (t.neighbours >= 0, "train.neighbours must be >= 0"),
+        (0.0 <= t.lr_drop_fraction <= 1.0, "train.lr_drop_fraction must be in [0, 1]"),
+        (t.lr_drop_factor > 0, "train.lr_drop_factor must be > 0"),
+        (t.grad_clip > 0, "train.grad_clip must be > 0"),
+        (not t.mirror or not {"bbox2d", "bbox3d"} & set(m.modalities),
+         "train.mirror handles traj, pose3d and pose2d only: drop the bbox modalities or the mirror"),
+        (not m.test_mirror or not {"bbox2d", "bbox3d"} & set(m.modalities),
+         "model.test_mirror handles traj, pose3d and pose2d only: drop the bbox modalities or the mirror"),
+        (not m.test_mirror or m.k_modes == 1, "model.test_mirror averages two trajectory predictions, which "
+         "needs model.k_modes = 1"),
+        (t.seed >= 0, "train.seed must be >= 0"),
+        (1 <= t.members <= 64, "train.members must be in 1..64"),
+        (t.members == 1 or m.k_modes == 1, "train.members > 1 averages the members' trajectories, which needs "
+         "model.k_modes = 1"),
+        (0.0 <= t.ema_decay < 1.0, "train.ema_decay must be in [0, 1) (0 = no weight average)"),
+        (min(t.w_traj, t.w_score, t.w_pose) >= 0, "train.w_traj, w_score and w_pose must be >= 0"),
+        (t.val_every >= 1 and t.log_every >= 1, "train.val_every and train.log_every must be >= 1"),
+        (min(t.val_batches, t.save_every, t.max_steps) >= 0, "train.val_batches, save_every and max_steps "
+         "must be >= 0"),
+        (t.max_minutes >= 0, "train.max_minutes must be >= 0"),
+        (t.subset >= 0 and t.subset_seed >= 0, "train.subset and train.subset_seed must be >= 0"),
+        (0.0 <= t.holdout < 1.0, "train.holdout must be in [0, 1)"),
+        (t.init_heads in INIT_HEADS, f"train.init_heads must be one of {', '.join(INIT_HEADS)}"),
+    ]
 
 
 def load_config(path: str | Path | None = None) -> Config:

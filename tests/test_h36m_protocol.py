@@ -232,9 +232,9 @@ def test_a_pose_only_model_has_no_trajectory_tokens() -> None:
 
 
 def test_pose_history_tokens_carry_the_long_observation() -> None:
-    """pose_history_knots: one 3D-pose token per joint, whose offsets are the joint's motion at quadratically spaced
-    times back (a joint moving at constant velocity gives offsets -v x time back), and whose output depends on frames
-    far before the last ones."""
+    """pose_history_knots: one 3D-pose token per joint, whose features are the joint's mean velocities since
+    quadratically spaced times back (a joint moving at constant velocity gives its velocity at every knot), and
+    whose output depends on frames far before the last ones."""
     import torch
 
     from mtm.data import prepare
@@ -261,11 +261,8 @@ def test_pose_history_tokens_carry_the_long_observation() -> None:
     feat, seen = model.pose_history(moving, torch.ones_like(ok), 25.0)
     assert feat.shape == (2, 1, 1, 39, 5 + 15) and bool(seen.all())
     assert torch.allclose(feat[..., :3], x[:, :, -1:])
-    assert torch.allclose(feat[..., 5:].unflatten(-1, (5, 3)), -back[:, None] * v, atol=1e-5)
-    model.cfg.pose_history_rates = True  # as mean velocities: v per frame is 25 v per second, at every knot
-    rates = model.pose_history(moving, torch.ones_like(ok), 25.0)[0]
-    assert torch.allclose(rates[..., 5:].unflatten(-1, (5, 3)), -25.0 * v.expand(5, 3), atol=1e-4)
-    model.cfg.pose_history_rates = False
+    # as mean velocities: the offset back[n] frames back is -back[n] v, and v per frame is 25 v per second
+    assert torch.allclose(feat[..., 5:].unflatten(-1, (5, 3)), -25.0 * v.expand(5, 3), atol=1e-4)
     tokens = model.agent_tokens(b, *model.token_validity(b), model.agent_rows(b))
     assert int((tokens.typ == POSE3D_OBS).sum()) == 39  # one per joint, not one per (frame, joint)
     with torch.no_grad():

@@ -391,9 +391,27 @@ def test_a_config_field_added_later_keeps_the_keys_of_earlier_results() -> None:
     old = cfg.to_dict()
     for table, name in [*LATER_FIELDS, *INFERENCE_FIELDS]:
         del old[table][name]
+    old["model"]["anchor_time_scale"] = False  # a field removed since (mtm.config.REMOVED), as those results had it
     assert _key({"config": _keyed(cfg)}) == _key({"config": old})  # the key a result had before the field existed
     cfg.model.pose_history_knots = 10
     assert _keyed(cfg)["model"]["pose_history_knots"] == 10 and _key({"config": _keyed(cfg)}) != _key({"config": old})
+
+
+@pytest.mark.parametrize("result", ["experiments/h36m.h36m.zero-velocity",  # pose history as mean velocities
+                                    "few-shot-pretrained/few-shot.trajnetpp.scratch.n100.s0",
+                                    "few-shot-pretrained/few-shot.trajnetpp.pretrained.n100.s0"])
+def test_the_removed_options_keep_the_keys_of_the_results_recorded_with_them(result: str) -> None:
+    """A committed result, planned again from the recipe it records at its budget and data: the same key, though
+    its config was keyed with model.anchor_time_scale and model.pose_history_rates (mtm.config.REMOVED), which this
+    version no longer has."""
+    from mtm.experiments.recipe import recipe_from_dict
+
+    d = json.loads((Path(__file__).resolve().parents[1] / "results" / result / "result.json").read_text())
+    rec = d["recipe"]
+    p = plan(recipe_from_dict(rec["tables"], rec["name"], rec["file"]), minutes=rec["budget_minutes"],
+             fingerprint=lambda names: d["spec"]["data"])
+    run = next(r for r in p.runs if (r.task, r.variant.name, r.n, r.seed) == (d["task"], d["variant"], d["n"], d["seed"]))
+    assert run.key == d["spec_key"]
 
 
 def test_train_init_heads_is_keyed_only_where_it_can_act() -> None:

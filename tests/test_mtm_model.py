@@ -219,23 +219,6 @@ def test_cv_anchor_starts_from_constant_velocity() -> None:
         torch.testing.assert_close(out["traj"][:, :, k], cv)
 
 
-def test_time_scaled_anchor_offsets_grow_with_the_horizon() -> None:
-    from mtm.model.baselines import ConstantVelocity
-
-    cfg = tiny_cfg()
-    cfg.model.cv_anchor = cfg.model.anchor_time_scale = True
-    model = MultiTransmotion(cfg.model, cfg.mask).eval()
-    torch.nn.init.zeros_(model.traj_head.weight)
-    torch.nn.init.constant_(model.traj_head.bias, 0.5)  # a 0.5 m/s correction on both axes, every step and mode
-    b = _batch(cfg)
-    out = model(b)
-    cv = ConstantVelocity()(b)["traj"][:, :, 0]
-    ahead = torch.arange(1, b.pred_frames + 1) / b.fps  # seconds after the last observation
-    want = cv + 0.5 * ahead[None, :, None]
-    for k in range(cfg.model.k_modes):
-        torch.testing.assert_close(out["traj"][:, :, k], want)
-
-
 def _reference_block(blk: Block, x: torch.Tensor, key_ok: torch.Tensor, n_query: int | None = None) -> torch.Tensor:
     """The layer written out plainly: separate q, k and v projections, a softmax over the real keys only."""
     N, L, d = x.shape

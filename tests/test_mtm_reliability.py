@@ -153,6 +153,40 @@ def test_a_checkpoint_from_before_a_default_changed_loads_as_it_was_trained(tmp_
     assert model_from_checkpoint(load_checkpoint(tmp_path / "new.pt"))[1].model.neighbour_queries is False
 
 
+def test_a_removed_option_loads_at_its_kept_value_and_is_refused_at_another(tmp_path: Path) -> None:
+    """Checkpoints store every field their version had: a field removed since (mtm.config.REMOVED) is dropped when
+    it holds the value the code now always does, or where it did not act; any other value is one line naming the
+    field, the result that retired it and what to retrain with."""
+    from mtm.config import REMOVED
+    from mtm.inference.loading import model_from_checkpoint
+
+    shipped = load_checkpoint("pretrained")  # written before issue 29: it names both removed fields
+    assert {name for table, name in REMOVED} <= set(shipped["config"]["model"])
+    cfg = _tiny()
+    old = _ck(cfg)
+    for (table, name), removed in REMOVED.items():
+        old["config"][table][name] = removed.kept
+    save_atomic(old, tmp_path / "kept.pt")
+    assert model_from_checkpoint(load_checkpoint(tmp_path / "kept.pt"))[1].to_dict() == cfg.to_dict()
+    old["config"]["model"]["pose_history_rates"] = False  # where it did not act (no history knots): taken too
+    assert Config.from_dict(old["config"]).to_dict() == cfg.to_dict()
+    old["config"]["model"]["anchor_time_scale"] = True
+    save_atomic(old, tmp_path / "scaled.pt")
+    with pytest.raises(ConfigError) as e:
+        model_from_checkpoint(load_checkpoint(tmp_path / "scaled.pt"), tmp_path / "scaled.pt")
+    line = str(e.value)
+    assert "\n" not in line and line.startswith(f"{tmp_path / 'scaled.pt'} config: model.anchor_time_scale = true "
+                                                "was removed in this version (the result that retired it: ")
+    assert "run J" in line and "; retrain with " in line
+    rates = Config().to_dict()
+    rates["model"].update(pose_history_knots=10, pose_history_rates=False)  # history as offsets: what acted
+    with pytest.raises(ConfigError, match=r"^h36m\.toml: model\.pose_history_rates = false was removed"):
+        Config.from_dict(rates, where="h36m.toml")
+    rates["model"]["pose_history_rates"] = 1  # not the kept true: a TOML integer is no boolean
+    with pytest.raises(ConfigError, match="pose_history_rates = 1 was removed"):
+        Config.from_dict(rates)
+
+
 def test_rng_state_round_trips_exactly_through_a_checkpoint(tmp_path: Path) -> None:
     torch.manual_seed(3)
     np.random.seed(4)

@@ -20,7 +20,7 @@ from unihumotion.paths import check_name
 from unihumotion.shards import sha256_file
 
 from ..checkpoint import load_checkpoint
-from ..config import Config, ConfigError, load_config
+from ..config import REMOVED, Config, ConfigError, load_config
 from ..shipped import checkpoint_path
 from .recipe import BASELINE_MODELS, PRETRAINING, Recipe, Task, Variant
 
@@ -36,7 +36,7 @@ QUICK_SIZES = (4, 8)
 
 # config fields added after results were recorded, with the value those results had: left out of the keys while
 # at that value, so a new option (or a new default: neighbour_queries) does not orphan the results made without it
-LATER_FIELDS = {("model", "pose_history_knots"): 0, ("model", "pose_history_rates"): False, ("train", "mirror"): False,
+LATER_FIELDS = {("model", "pose_history_knots"): 0, ("train", "mirror"): False,
                 ("model", "pose_retrieval"): False, ("model", "predict_traj"): True,
                 ("train", "ema_decay"): 0.0, ("train", "members"): 1,
                 ("model", "neighbour_queries"): True, ("train", "holdout"): 0.0,
@@ -56,9 +56,14 @@ def _key(spec: dict[str, Any]) -> str:
 
 
 def _keyed(cfg: Config, init: bool = False) -> dict[str, Any]:
-    """The config as the keys see it: :data:`LATER_FIELDS` at their recorded value, :data:`INFERENCE_FIELDS`, and
-    :data:`INIT_FIELDS` where they cannot act (no init checkpoint, or no one-mode trajectory head), left out."""
+    """The config as the keys see it: the removed fields (:data:`mtm.config.REMOVED`) put back at their kept
+    value where they acted, as the results recorded before their removal had them; :data:`LATER_FIELDS` at their
+    recorded value, :data:`INFERENCE_FIELDS`, and :data:`INIT_FIELDS` where they cannot act (no init checkpoint, or
+    no one-mode trajectory head), left out."""
     d = cfg.to_dict()
+    for (table, name), removed in REMOVED.items():  # (pose_history_rates where it did not act: its False, left out)
+        if removed.acts(d):
+            d[table][name] = removed.kept
     for (table, name), recorded in LATER_FIELDS.items():
         if d[table].get(name) == recorded:
             del d[table][name]

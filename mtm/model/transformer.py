@@ -421,19 +421,18 @@ class MultiTransmotion(nn.Module):
 
     def pose_history(self, x: Tensor, ok: Tensor, fps: float) -> tuple[Tensor, Tensor]:
         """One token per joint from the observed 3D pose x (B, A, Tpo, J, 3), ok (B, A, Tpo, J): features
-        [last observed position (3) | 0, 0 (the 2D-pose columns) | offsets from it at the history knots (3 N)]
-        (B, A, 1, J, 5 + 3 N), and whether the joint is seen at the last observed frame (B, A, 1, J). A frame where
-        the joint is missing counts as its last position (offset 0). With ``pose_history_rates`` each offset is
-        divided by its time back (the joint's mean velocity since then, m/s): the knots near the present, whose
-        offsets are millimetres, then reach the tokenizer at the scale of the positions."""
+        [last observed position (3) | 0, 0 (the 2D-pose columns) | its mean velocities since the history knots
+        (3 N)] (B, A, 1, J, 5 + 3 N), and whether the joint is seen at the last observed frame (B, A, 1, J). A frame
+        where the joint is missing counts as its last position (offset 0). Each offset from the last position is
+        divided by its time back (m/s): the knots near the present, whose offsets are millimetres, then reach the
+        tokenizer at the scale of the positions."""
         last = x[:, :, -1]  # (B, A, J, 3)
         filled = torch.where(ok[..., None], x, last[:, :, None])
         knots = self.cfg.pose_history_knots
         w = history_weights(x.shape[2], knots).to(x)  # (N, Tpo)
         off = torch.einsum("nt,batjc->bajnc", w, filled) - last[:, :, :, None]  # (B, A, J, N, 3)
-        if self.cfg.pose_history_rates:
-            seconds = history_frames_back(x.shape[2], knots).clamp(min=1e-6).to(x) / fps  # (N,)
-            off = off / seconds[:, None]
+        seconds = history_frames_back(x.shape[2], knots).clamp(min=1e-6).to(x) / fps  # (N,)
+        off = off / seconds[:, None]
         gap = last.new_zeros(*last.shape[:-1], 2)
         return torch.cat([last, gap, off.flatten(-2)], -1)[:, :, None], ok[:, :, -1:]
 
@@ -515,9 +514,6 @@ class MultiTransmotion(nn.Module):
         traj_h[ego.scene[q], step] = ego.h[ego.scene[q], ego.pos[q]]  # (B, Tp, d)
         traj = self.traj_head(traj_h).view(B, Tp, cfg.k_modes, 2)  # (B, Tp, K, 2)
         if cfg.cv_anchor:  # the modes are offsets from the constant-velocity extrapolation of the ego
-            if cfg.anchor_time_scale:  # ... that grow with the horizon: the head predicts m/s, not m
-                ahead = torch.arange(1, Tp + 1, device=traj.device, dtype=traj.dtype) / b.fps  # (Tp,) seconds
-                traj = traj * ahead[None, :, None, None]
             traj = traj + constant_velocity(b)[:, :, None, :]
         return {"traj": traj, "scores": self.score_head(traj_h.mean(1))}  # scores (B, K)
 
