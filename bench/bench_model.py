@@ -17,7 +17,12 @@ into this repository), the public code's model for trajectory-only fine-tuning (
 two trajectory-only cases: a training step as its ``ft_NBA/train.py`` takes one (its winner-takes-all loss, Adam,
 gradient clip 1.0) and one-scene inference.
 
-    .venv/bin/python bench/bench_model.py [--threads 2] [--steps 3] [--reps 3] [--public DIR] [--cases ...]
+The every-agent cases time one scene of 8 agents: ``infer-every`` predicts all of them in one pass
+(``model(b, every_agent=True)``), ``infer-peragent`` / ``infer-egoq-peragent`` take one ego-only pass per agent (the
+paper's model / the ego-queries model); ratios between them are per predicted trajectory. ``--json FILE`` writes
+the rows, every process's figures, the ratios and the command.
+
+    .venv/bin/python bench/bench_model.py [--threads 2] [--steps 3] [--reps 3] [--public DIR] [--cases ...] [--json F]
 """
 
 from __future__ import annotations
@@ -45,6 +50,12 @@ CASES = {  # key: (name, settings)
                   dict(mods="traj", drop=True, train=True, ego_queries=True)),
     "infer-egoq": ("trajectory only, inference, one scene, 1 thread, ego queries only",
                    dict(mods="traj", drop=True, train=False, ego_queries=True)),
+    "infer-every": ("every agent's trajectory in one pass (every_agent), one scene of 8, 1 thread",
+                    dict(mods="traj", drop=True, train=False, every=True)),
+    "infer-peragent": ("one ego-only pass per agent (8 one-scene passes), every agent's queries, 1 thread",
+                       dict(mods="traj", drop=True, train=False, per_agent=True)),
+    "infer-egoq-peragent": ("one ego-only pass per agent (8 one-scene passes), ego queries only, 1 thread",
+                            dict(mods="traj", drop=True, train=False, ego_queries=True, per_agent=True)),
     "h36m": ("Human3.6M pose only (h36m.toml), training step", dict(mods="h36m", train=True)),
     "h36m-traj": ("the same with the zero trajectory's tokens (predict_traj = true), training step",
                   dict(mods="h36m-traj", train=True)),
@@ -52,6 +63,24 @@ CASES = {  # key: (name, settings)
     "public-infer": ("public code: trajectory only, inference, one scene, 1 thread",
                      dict(mods="traj", train=False, public=True)),
 }
+
+
+RATIOS = (  # (slower case, faster case, what the ratio says)
+    ("padded", "all", "token dropping speed-up over zero-padded tokens"),
+    ("public-traj", "traj", "trajectory-only training, samples/s against the public code"),
+    ("public-infer", "infer", "one-scene inference, speed-up over the public code"),
+    ("h36m-traj", "h36m", "Human3.6M training without the zero trajectory's tokens"),
+    ("traj", "traj-egoq", "trajectory-only training with the ego's queries alone"),
+    ("infer", "infer-egoq", "one-scene inference with the ego's queries alone"),
+    ("public-traj", "traj-egoq", "trajectory-only training with the ego's queries alone, against the public code"),
+    ("public-infer", "infer-egoq", "one-scene inference with the ego's queries alone, against the public code"),
+    ("infer-peragent", "infer-every", "every agent in one pass, per predicted trajectory, against an ego-only pass "
+     "per agent (the same model)"),
+    ("infer-egoq-peragent", "infer-every", "every agent in one pass, per predicted trajectory, against an ego-only "
+     "pass per agent of the ego-queries model"),
+    ("public-infer", "infer-every", "every agent in one pass, per predicted trajectory, against the public code (one "
+     "trajectory a pass)"),
+)
 
 
 def zero_padded_model(cfg: Any, mask: Any) -> Any:
@@ -87,7 +116,8 @@ def public_model(root: Path) -> tuple[Any, Any]:
 
 
 def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batch_all: int, drop: bool = True,
-             public: bool = False, public_root: str = "", ego_queries: bool = False) -> dict:
+             public: bool = False, public_root: str = "", ego_queries: bool = False, every: bool = False,
+             per_agent: bool = False) -> dict:
     import torch
 
     from mtm.config import load_config
@@ -146,8 +176,12 @@ def run_case(mods: str, train: bool, threads: int, steps: int, quick: bool, batc
             return compute_loss(model(b), b, cfg.train)[0]
 
         def infer() -> Any:
-            return model(b)
-    return time_steps(model, forward_loss, infer, cfg, train, steps, batch)
+            if per_agent:  # an ego-only pass for each of the scene's agents (the same work as its own window)
+                return [model(b) for _ in range(int(b.agent_mask[0].sum()))]
+            return model(b, every_agent=every)
+    res = time_steps(model, forward_loss, infer, cfg, train, steps, batch)
+    res["trajectories"] = int(b.agent_mask[0].sum()) if (every or per_agent) else batch
+    return res
 
 
 def time_steps(model: Any, forward_loss: Any, infer: Any, cfg: Any, train: bool, steps: int, batch: int) -> dict:
@@ -192,6 +226,7 @@ def main() -> None:
     ap.add_argument("--public", default="", help="checkout of vita-epfl/multi-transmotion: time its model too")
     ap.add_argument("--cases", default="", help=f"comma-separated subset of {', '.join(CASES)} (default: all; the "
                     "public ones only with --public)")
+    ap.add_argument("--json", default="", help="also write the rows, the ratios and the command to this JSON file")
     ap.add_argument("--case", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.case is not None:
@@ -219,28 +254,32 @@ def main() -> None:
     size = "QUICK 1+1 layers" if a.quick else "d 128, 6 + 4 layers, FFN 512, K 20, dropout 0.1"
     print(f"CPU, torch threads {a.threads} for training steps (1 for inference), {size}; median of {a.reps} "
           f"processes per case\n")
-    print("| case | batch | time per step | per sample | samples/s | CPU time per step | peak RSS (MB) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| case | batch | time per step | per sample | samples/s | per predicted trajectory | CPU time per step "
+          "| peak RSS (MB) |")
+    print("|---|---|---|---|---|---|---|---|")
     for k, r in res.items():
         per = r["median_s"] / r["batch"]
+        traj = r["median_s"] / r.get("trajectories", r["batch"])
         print(f"| {CASES[k][0]} | {r['batch']} | {r['median_s'] * 1000:.1f} ms | {per * 1000:.2f} ms | "
-              f"{1 / per:.1f} | {r['cpu_s'] * 1000:.1f} ms | {r['peak_rss_mb']:.0f} |")
+              f"{1 / per:.1f} | {traj * 1000:.2f} ms | {r['cpu_s'] * 1000:.1f} ms | {r['peak_rss_mb']:.0f} |")
     print()
-
-    def ratio(slow: str, fast: str, label: str) -> None:
+    ratios = []
+    for slow, fast, label in RATIOS:
         if slow in res and fast in res:
-            w = res[slow]["median_s"] / res[fast]["median_s"]
-            c = res[slow]["cpu_s"] / res[fast]["cpu_s"]
+            n = res[fast].get("trajectories", res[fast]["batch"]) / res[slow].get("trajectories", res[slow]["batch"])
+            w = res[slow]["median_s"] / res[fast]["median_s"] * n  # per predicted trajectory (per sample)
+            c = res[slow]["cpu_s"] / res[fast]["cpu_s"] * n
+            ratios.append({"slow": slow, "fast": fast, "label": label, "wall": w, "cpu": c})
             print(f"- {label}: {w:.2f}x (CPU time {c:.2f}x)")
-
-    ratio("padded", "all", "token dropping speed-up over zero-padded tokens")
-    ratio("public-traj", "traj", "trajectory-only training, samples/s against the public code")
-    ratio("public-infer", "infer", "one-scene inference, speed-up over the public code")
-    ratio("h36m-traj", "h36m", "Human3.6M training without the zero trajectory's tokens")
-    ratio("traj", "traj-egoq", "trajectory-only training with the ego's queries alone")
-    ratio("infer", "infer-egoq", "one-scene inference with the ego's queries alone")
-    ratio("public-traj", "traj-egoq", "trajectory-only training with the ego's queries alone, against the public code")
-    ratio("public-infer", "infer-egoq", "one-scene inference with the ego's queries alone, against the public code")
+    if a.json:
+        out = Path(a.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        argv = [x if x != a.public else "PATH/TO/multi-transmotion" for x in sys.argv[1:]]
+        doc = {"command": "bench/bench_model.py " + " ".join(argv), "threads": a.threads, "reps": a.reps,
+               "steps": a.steps, "quick": a.quick, "torch": __import__("torch").__version__,
+               "cases": {k: {"name": CASES[k][0], **r, "processes": runs[k]} for k, r in res.items()},
+               "ratios": ratios}
+        out.write_text(json.dumps(doc, indent=1) + "\n")
     print(json.dumps(runs), file=sys.stderr)
 
 

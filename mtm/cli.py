@@ -128,6 +128,11 @@ def _scope(sources, ck, setting: str, any_setting: bool, datasets: list[str], da
     return scope
 
 
+_every_agent = click.option(
+    "--every-agent/--ego-only", "every_agent", default=None,
+    help="predict each scene's agents from one pass of a model with every agent's queries (model.neighbour_queries "
+         "= true), or one ego-only pass per window  [default: every agent on datasets scoring every agent (NBA) "
+         "when the model can, else ego only]")
 _any_setting = click.option("--any-setting", is_flag=True,
                             help="score every frame setting present, also those the checkpoint was not trained on "
                             "(one warning line names those whose frames or fps differ)")
@@ -253,6 +258,7 @@ def train_cmd(data, config, init, setting, history, future, fps, datasets, max_s
               "windows, with a 95% interval from a bootstrap over agents (vs_cv)")
 @click.option("--test-mirror/--no-test-mirror", default=None, help="average the prediction with the mirrored-back "
               "prediction of the mirror image (model.test_mirror)  [default: the checkpoint's config]")
+@_every_agent
 @click.option("--batch-size", default=64, type=click.IntRange(min=1), help="windows per batch")
 @click.option("--max-batches", default=0, type=click.IntRange(min=0), help="stop after N batches (0: every window)")
 @json_option
@@ -263,8 +269,8 @@ def train_cmd(data, config, init, setting, history, future, fps, datasets, max_s
 @progress_option
 @_verify
 def eval_cmd(checkpoint, model_name, config, data, split, setting, any_setting, datasets, inputs, pose_noise_std,
-             pose_keep_ratio, mpjpe_ms, windows, nba, scenes, paired_cv, test_mirror, batch_size, max_batches, as_json,
-             output, quiet, progress, verify) -> None:
+             pose_keep_ratio, mpjpe_ms, windows, nba, scenes, paired_cv, test_mirror, every_agent, batch_size,
+             max_batches, as_json, output, quiet, progress, verify) -> None:
     """Evaluate a checkpoint or a baseline on one split.
 
     A checkpoint is scored on the frame settings it was trained on (the others are named on stderr as skipped;
@@ -283,13 +289,10 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, any_setting, 
       skipped   [{source, reason}]: sources present but not scored, and datasets without the split
     With one result its keys also sit at the top level, as in the last release (deprecated: read results[0]).
     """
-    from .checkpoint import load_checkpoint
-    from .config import MODALITIES, load_config
+    from .config import MODALITIES
     from .data import open_data, open_sources
     from .evaluation.evaluate import evaluate_source
-    from .inference.loading import model_from_checkpoint
-    from .model.baselines import ConstantVelocity
-    from .outputs import check_writable, write_text_atomic
+    from .outputs import check_writable
 
     horizons = _ints(mpjpe_ms, "--mpjpe-ms")
     if output:
@@ -298,23 +301,11 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, any_setting, 
     if unknown:
         raise click.BadParameter(f"unknown modality {unknown[0]!r}; known: {', '.join(MODALITIES)}",
                                  param_hint="--inputs")
-    if model_name == "mtm":
-        if checkpoint is None:
-            _fail("--checkpoint is required for --model mtm (or use --model cv)")
-        ck = load_checkpoint(checkpoint)
-        model, cfg = model_from_checkpoint(ck, checkpoint, test_mirror=test_mirror)
-        names = datasets  # without --datasets: every dataset, the checkpoint's scored and the others named skipped
-    else:
-        if test_mirror:
-            _fail("--test-mirror is for --model mtm: a baseline has no mirror to average")
-        cfg = load_config(config)
-        model = ConstantVelocity(trajectory="zero" if model_name == "zero-velocity" else "cv")
-        names = datasets
-        ck = None
+    model, cfg, ck = _eval_model(model_name, checkpoint, config, test_mirror)
     ds = open_data(data, verify)
-    sources = open_sources(ds, split, names, setting, scenes=scenes, verify=verify)
+    sources = open_sources(ds, split, datasets, setting, scenes=scenes, verify=verify)
     if not sources:
-        _check_split_setting(data, split, setting, names, scenes)  # an unknown name: list the valid ones
+        _check_split_setting(data, split, setting, datasets, scenes)  # an unknown name: list the valid ones
         _fail(f"no {split!r} {'scenes' if scenes else 'windows'} in {data}"
               + (f" for setting {setting!r}" if setting else ""))
     scope = _scope(sources, ck, setting, any_setting, datasets, data, split, scenes, ds)
@@ -327,37 +318,21 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, any_setting, 
         r = evaluate_source(model, src, cfg, batch_size=batch_size, inputs=inputs or None, progress=progress,
                             pose_noise_std=pose_noise_std, pose_keep_ratio=pose_keep_ratio,
                             mpjpe_ms=horizons, nba_units=nba, max_batches=max_batches,
-                            paired_cv=paired_cv, windows=windows, interactions=scenes)
+                            paired_cv=paired_cv, windows=windows, interactions=scenes, every_agent=every_agent)
         r["model"] = model_name if model_name != "mtm" else str(checkpoint)
         results.append(r)
-        if as_json:
-            continue  # stdout is the JSON object only
-        line = f"{src.name}: samples {r['samples']}  k {r.get('k')}"
-        for key in ("ade", "fde", "min_ade", "min_fde") + (("mean_ade", "mean_fde") if (r.get("k") or 1) > 1 else ()):
-            if r.get(key) is not None:
-                line += f"  {key} {r[key]:.4f}"
-        if r.get("mpjpe_ms"):
-            line += "  mpjpe_ms " + " ".join(f"{k}:{v:.1f}" for k, v in r["mpjpe_ms"].items() if v is not None)
-        info(line)
-        for name, a in list(r.get("by_action", {}).items()) + [("mean over actions", r.get("action_mean", {}))]:
-            if a.get("mpjpe_ms"):
-                info(f"  {name}: " + " ".join(f"{k}:{v:.1f}" for k, v in a["mpjpe_ms"].items() if v is not None))
-        for key, v in {k: v for k, v in r.get("vs_cv", {}).items() if k in ("ade", "fde")}.items():
-            info(f"  {key} minus constant velocity: {v['diff']:+.4f} (95% interval over "
-                       f"{r['vs_cv']['clusters']} agents {v['diff_95ci'][0]:+.4f} to {v['diff_95ci'][1]:+.4f}; "
-                       f"closer on {100 * v['share_better']:.0f}% of windows)")
-        for tag, t in r.get("by_tag", {}).items():
-            info(f"  tag {tag}: samples {t['samples']}  ade {t['ade']:.4f}  fde {t['fde']:.4f}  "
-                       f"min_ade {t['min_ade']:.4f}  min_fde {t['min_fde']:.4f}")
-        if r.get("col1") is not None:  # Trajnet++ scenes: collisions and interaction sub-categories
-            col2 = "-" if r.get("col2") is None else f"{r['col2']:.2f}"
-            top = f"  top3_ade {r['top3_ade']:.4f}  top3_fde {r['top3_fde']:.4f}" if r.get("top3_ade") is not None else ""
-            info(f"  col1 {r['col1']:.2f}%  col2 {col2}% (of {r['col2_scenes']} scenes){top}")
-            for name, t in r.get("by_interaction", {}).items():
-                info(f"  sub-category {name}: samples {t['samples']}  ade {t.get('ade') or 0:.4f}  "
-                     f"fde {t.get('fde') or 0:.4f}  col1 {t.get('col1') or 0:.2f}%")
+        if not as_json:  # with --json, stdout is the JSON object only
+            _print_eval_result(src.name, r)
+    _eval_output(results, split, scope.skipped, output, as_json, quiet)
+
+
+def _eval_output(results: list[dict], split: str, skipped: dict, output: str | None, as_json: bool,
+                 quiet: bool) -> None:
+    """``mtm eval``'s JSON object, written to ``output`` and / or printed (``--json``)."""
+    from .outputs import write_text_atomic
+
     obj: dict = {"results": results, "model": results[0]["model"], "split": split,
-                 "skipped": [{"source": k, "reason": v} for k, v in scope.skipped.items()]}
+                 "skipped": [{"source": k, "reason": v} for k, v in skipped.items()]}
     if len(results) == 1 and (output or as_json):  # the flat keys of the last release, for one more release
         flat = ("the flat metric keys at the top of the eval JSON (ade, fde, ...) are deprecated and go in the next "
                 "release: read results[0]")
@@ -368,6 +343,54 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, any_setting, 
         write_text_atomic(output, dumps(obj) + "\n")
     if as_json:
         echo_json(obj)
+
+
+def _eval_model(model_name: str, checkpoint: str | None, config: str | None, test_mirror: bool | None):
+    """(model, config, checkpoint or None) that ``mtm eval`` scores: a checkpoint's model or a baseline."""
+    from .checkpoint import load_checkpoint
+    from .config import load_config
+    from .inference.loading import model_from_checkpoint
+    from .model.baselines import ConstantVelocity
+
+    if model_name == "mtm":
+        if checkpoint is None:
+            _fail("--checkpoint is required for --model mtm (or use --model cv)")
+        ck = load_checkpoint(checkpoint)
+        model, cfg = model_from_checkpoint(ck, checkpoint, test_mirror=test_mirror)
+        return model, cfg, ck  # without --datasets: every dataset, the checkpoint's scored and the others skipped
+    if test_mirror:
+        _fail("--test-mirror is for --model mtm: a baseline has no mirror to average")
+    return ConstantVelocity(trajectory="zero" if model_name == "zero-velocity" else "cv"), load_config(config), None
+
+
+def _print_eval_result(name: str, r: dict) -> None:
+    """One source's result, as ``mtm eval`` prints it on stderr."""
+    line = f"{name}: samples {r['samples']}  k {r.get('k')}"
+    for key in ("ade", "fde", "min_ade", "min_fde") + (("mean_ade", "mean_fde") if (r.get("k") or 1) > 1 else ()):
+        if r.get(key) is not None:
+            line += f"  {key} {r[key]:.4f}"
+    if r.get("mpjpe_ms"):
+        line += "  mpjpe_ms " + " ".join(f"{k}:{v:.1f}" for k, v in r["mpjpe_ms"].items() if v is not None)
+    if r.get("every_agent"):
+        line += f"  (every agent: {r['passes']} passes)"
+    info(line)
+    for name, a in list(r.get("by_action", {}).items()) + [("mean over actions", r.get("action_mean", {}))]:
+        if a.get("mpjpe_ms"):
+            info(f"  {name}: " + " ".join(f"{k}:{v:.1f}" for k, v in a["mpjpe_ms"].items() if v is not None))
+    for key, v in {k: v for k, v in r.get("vs_cv", {}).items() if k in ("ade", "fde")}.items():
+        info(f"  {key} minus constant velocity: {v['diff']:+.4f} (95% interval over "
+                   f"{r['vs_cv']['clusters']} agents {v['diff_95ci'][0]:+.4f} to {v['diff_95ci'][1]:+.4f}; "
+                   f"closer on {100 * v['share_better']:.0f}% of windows)")
+    for tag, t in r.get("by_tag", {}).items():
+        info(f"  tag {tag}: samples {t['samples']}  ade {t['ade']:.4f}  fde {t['fde']:.4f}  "
+                   f"min_ade {t['min_ade']:.4f}  min_fde {t['min_fde']:.4f}")
+    if r.get("col1") is not None:  # Trajnet++ scenes: collisions and interaction sub-categories
+        col2 = "-" if r.get("col2") is None else f"{r['col2']:.2f}"
+        top = f"  top3_ade {r['top3_ade']:.4f}  top3_fde {r['top3_fde']:.4f}" if r.get("top3_ade") is not None else ""
+        info(f"  col1 {r['col1']:.2f}%  col2 {col2}% (of {r['col2_scenes']} scenes){top}")
+        for name, t in r.get("by_interaction", {}).items():
+            info(f"  sub-category {name}: samples {t['samples']}  ade {t.get('ade') or 0:.4f}  "
+                 f"fde {t.get('fde') or 0:.4f}  col1 {t.get('col1') or 0:.2f}%")
 
 
 @main.command("predict", epilog="Example: mtm predict --checkpoint runs/tiny/best.pt --data OUT -o pred.parquet")
@@ -388,12 +411,13 @@ def eval_cmd(checkpoint, model_name, config, data, split, setting, any_setting, 
 @click.option("--frame-step", type=click.IntRange(min=1), default=None,
               help="trajnetpp: written frame = OUT's frame x this (as `unihumotion export trajnetpp --frame-step`)  "
               "[default: none: the source's own frame numbers, which OUT records since schema 1.4.0]")
+@_every_agent
 @json_option
 @quiet_option
 @progress_option
 @_verify
 def predict_cmd(checkpoint, data, split, setting, any_setting, datasets, batch_size, scenes, out, fmt, frame_step,
-                as_json, quiet, progress, verify) -> None:
+                every_agent, as_json, quiet, progress, verify) -> None:
     """Write predictions (world coordinates) per window, with the window ids, to a Parquet file (or Trajnet++
     ndjson files)."""
     from .inference.predict import predict
@@ -401,7 +425,7 @@ def predict_cmd(checkpoint, data, split, setting, any_setting, datasets, batch_s
     _check_split_setting(data, split, setting, datasets, scenes)
     n = predict(checkpoint, data, out, split=split, setting=setting, datasets=datasets, batch_size=batch_size,
                 scenes=scenes, verify=verify, fmt=fmt, frame_step=frame_step, progress=progress,
-                any_setting=any_setting, log=_note)
+                any_setting=any_setting, every_agent=every_agent, log=_note)
     if as_json:
         echo_json({"predictions": n, "out": str(out), "format": fmt})
         return

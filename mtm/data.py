@@ -402,7 +402,27 @@ def load_batch(src: Source, idx: np.ndarray, cfg: Config, *, train: bool, rng: n
                modalities: Sequence[str] | None = None) -> Batch:
     mods = tuple(modalities or cfg.model.modalities)
     wb = src.windows.batch(np.asarray(idx), modalities=mods, neighbours=cfg.train.neighbours)
-    return prepare(wb, cfg, train=train, rng=rng, modalities=mods)
+    b = prepare(wb, cfg, train=train, rng=rng, modalities=mods)
+    if not train:
+        b.meta["agent_ids"] = kept_agent_ids(wb, cfg, mods)
+    return b
+
+
+def kept_agent_ids(wb: Any, cfg: Config, modalities: Sequence[str] | None = None) -> np.ndarray | None:
+    """(W, A') the reader's agent id in each agent slot :func:`prepare` keeps (slot 0 the ego), -1 for padding;
+    None when the batch names no agent ids. The same choice as prepare's (:func:`nearest_neighbours`)."""
+    ids = getattr(wb, "agent_ids", None)
+    if ids is None:
+        return None
+    amask = np.asarray(wb.agent_mask, bool)
+    To, Tp = int(wb.obs_frames), int(wb.pred_frames)
+    if "traj" in wb.data and "traj" in (modalities or cfg.model.modalities):
+        traj = np.asarray(wb.data["traj"], dtype=np.float32)
+        ok = np.asarray(wb.present["traj"], bool) & np.isfinite(traj).all(-1)
+    else:
+        traj, ok = np.full(amask.shape + (To + Tp, 2), np.nan, np.float32), np.zeros(amask.shape + (To + Tp,), bool)
+    sel = nearest_neighbours(traj, ok, amask, To, cfg.train.neighbours)
+    return np.where(sel >= 0, np.take_along_axis(np.asarray(ids), np.maximum(sel, 0), 1), -1)
 
 
 def batches(src: Source, cfg: Config, batch_size: int, max_batches: int = 0,

@@ -20,6 +20,8 @@ from unihumotion.schema import get_schema
 
 from ..config import Config, ConfigError
 from ..data import Batch, Source, batches
+from ..inference.every_agent import every_agent_outputs
+from ..inference.predict import use_every_agent
 from ..inference.wrappers import MirrorAverage
 from ..model.baselines import constant_velocity
 from .metrics import (
@@ -120,7 +122,7 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
                     nba_units: bool = False, max_batches: int = 0, device: torch.device | str = "cpu",
                     paired_cv: bool = False, windows: str = "all", progress: bool | None = False,
                     deadline: float | None = None, refuse_non_finite: bool = True,
-                    interactions: bool = False) -> dict[str, Any]:
+                    interactions: bool = False, every_agent: bool | None = False) -> dict[str, Any]:
     """Metrics of ``model`` on every window of ``src`` (``windows="hri256"``: Human3.6M's HRI test windows); with
     ``paired_cv`` also its paired difference from constant velocity on the same windows, with a 95 % interval from
     a bootstrap over agents (``vs_cv``). ``mpjpe_ms`` None: the dataset protocol's horizons (else 160-1000 ms).
@@ -129,95 +131,134 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
     A prediction holding NaN or an infinity is refused in one line (:func:`check_finite_output`) unless
     ``refuse_non_finite`` is false (training's validation: its metrics are then null). ``interactions``: on the
     source's benchmark scenes with interaction tags (Trajnet++), also Col-I, Col-II and the results per
-    interaction sub-category (:class:`mtm.evaluation.trajnet_metrics.SceneInteractions`; Col-II predicts the neighbours too)."""
+    interaction sub-category (:class:`mtm.evaluation.trajnet_metrics.SceneInteractions`; Col-II predicts the neighbours too).
+    ``every_agent``: each scene's windows scored from one every-agent pass (:mod:`mtm.inference.every_agent`; None:
+    for :data:`mtm.inference.predict.EVERY_AGENT_DATASETS` when the model can); the result then has ``every_agent``
+    and ``passes`` (windows run)."""
     if windows not in WINDOW_CHOICES:
         raise ConfigError(f"windows must be one of {', '.join(WINDOW_CHOICES)}, got {windows!r}")
     protocol = POSE_PROTOCOLS.get(src.dataset)
     if mpjpe_ms is None or not len(mpjpe_ms):
         mpjpe_ms = protocol.mpjpe_ms if protocol else DEFAULT_MPJPE_MS
+    every = use_every_agent(model, src.dataset, every_agent)
     was = model.training
     model.eval()
-    acc = cv_acc = None
-    agents: list[str] = []
-    index = src.windows.index if hasattr(src.windows, "index") else None
-    tags = index["tag"].to_numpy() if index is not None and "tag" in index.column_names else None
-    picked, skipped = None, {}
-    if windows == "hri256":
-        if src.dataset != "h36m" or index is None:
-            raise ConfigError(f"--windows hri256 is Human3.6M's protocol; {src.name} is not h36m")
-        picked, skipped = hri256_indices(index, src.windows.setting.obs_frames, src.windows.setting.pred_frames)
-        if not len(picked):
-            raise ConfigError(f"{src.name}: no action has both sub-actions for HRI's 256 test windows")
-    scenes = (SceneInteractions(src) if interactions and src.scenes and index is not None
-              and "sub_tags" in index.column_names
-              and "traj" in getattr(src.windows, "modalities", ()) else None)  # Trajnet++'s Col-I/II, sub-categories
-    actions = None
-    if src.dataset == "h36m" and index is not None:
-        actions = np.asarray([h36m_action(q) for q in index.column("sequence").to_pylist()], dtype=object)
-    cut = False
-    n_batches = -(-(len(src) if picked is None else len(picked)) // batch_size)
+    w = _WindowGroups(src, windows, interactions)
+    run = _Scoring(model, src, cfg, w, inputs, mpjpe_ms, horizons, nba_units, paired_cv, refuse_non_finite, every)
+    n_batches = -(-(len(src) if w.picked is None else len(w.picked)) // batch_size)
     n_batches = min(n_batches, max_batches) if max_batches else n_batches
-    t_start = time.time()
-    for i, (idx, b) in enumerate(batches(src, cfg, batch_size, max_batches, indices=picked, progress=progress)):
-        b = perturb_pose(b, pose_noise_std, pose_keep_ratio, seed=i).to(device)
-        if acc is None:
-            acc = MetricAccumulator(b.fps, b.pred_frames, b.pose_pred_frames, horizons, mpjpe_ms,
-                                    LED_UNITS if nba_units else 1.0,
-                                    pose_joints=protocol.unified_joints() if protocol else None,
-                                    pose_root=ROOT_JOINT if protocol else None,
-                                    world_pose=cfg.train.pose_mode == "displacement")
-            if paired_cv:
-                cv_acc = MetricAccumulator(b.fps, b.pred_frames, 0, horizons, (), LED_UNITS if nba_units else 1.0)
-        out = model(b, inputs=inputs)
-        if refuse_non_finite:
-            check_finite_output(out, b, idx, src.name)
-        pose = out.get("pose")
-        pose_ok = (b.y_pose_valid & out["pose_valid"]) if pose is not None else None
-        groups = tags[idx] if tags is not None else actions[idx] if actions is not None else None
-        acc.update(out["traj"], out["scores"], b.y_traj, b.y_traj_valid, pose, b.y_pose, pose_ok, groups=groups)
-        if scenes is not None:
-            scenes.add(b, idx, out)
-        if cv_acc is not None:
-            cv = constant_velocity(b)[:, :, None]
-            cv_acc.update(cv, torch.zeros(b.size, 1, device=cv.device), b.y_traj, b.y_traj_valid)
-            has = b.y_traj_valid.any(1).cpu().numpy()
-            agents += [f"{s}/{e}" for s, e, h in zip(b.meta["sequence"], b.meta["ego"], has) if h]
+    t_start, cut = time.time(), False
+    for i, (idx, b) in enumerate(batches(src, cfg, batch_size, max_batches, indices=w.picked, progress=progress)):
+        run.add(idx, perturb_pose(b, pose_noise_std, pose_keep_ratio, seed=i).to(device))
         now = time.time()
         if deadline is not None and i + 1 < n_batches and now + (now - t_start) / (i + 1) >= deadline:
             cut = True  # a time budget (mtm train --max-minutes): the next batch, as long as the mean one so far,
             break  # would end past it; the batches scored so far
     model.train(was)
-    res = acc.result() if acc is not None else {"samples": 0}
-    if scenes is not None and acc is not None:
-        res.update(scenes.result(acc, model, cfg, batch_size, inputs))
-    if cv_acc is not None:
-        res["vs_cv"] = paired_comparison(acc, cv_acc, np.asarray(agents, dtype=object))
+    res = run.result(batch_size)
     res.update({"dataset": src.dataset, "split": src.split, "setting": src.setting,
                 "units": "LED (feet x 28/94)" if nba_units else "m", "windows": "scenes" if src.scenes else "all"})
-    if "by_group" in res and actions is not None:  # Human3.6M: per action, and the mean over actions
+    _name_groups(res, w, windows)
+    if protocol is not None and run.acc is not None and run.acc.ms:
+        res["mpjpe_protocol"] = {"description": protocol.description, "frame": "local (root-relative)",
+                                 "joints": [get_schema().joints[j] for j in protocol.unified_joints()]}
+    extra = {"test_mirror": isinstance(model, MirrorAverage) or None, "inputs": list(inputs) if inputs is not None
+             else None, "cut_short": cut or None, "pose_noise_std_mm": pose_noise_std or None,
+             "pose_keep_ratio": pose_keep_ratio if pose_keep_ratio < 1 else None,
+             "every_agent": every or None, "passes": run.passes if every else None}
+    res.update({k: v for k, v in extra.items() if v is not None})
+    return res
+
+
+class _WindowGroups:
+    """What the windows of a source are scored by: HRI's picked windows, scene tags or actions, interactions."""
+
+    def __init__(self, src: Source, windows: str, interactions: bool):
+        index = src.windows.index if hasattr(src.windows, "index") else None
+        self.tags = index["tag"].to_numpy() if index is not None and "tag" in index.column_names else None
+        self.picked, self.skipped = None, {}
+        if windows == "hri256":
+            if src.dataset != "h36m" or index is None:
+                raise ConfigError(f"--windows hri256 is Human3.6M's protocol; {src.name} is not h36m")
+            self.picked, self.skipped = hri256_indices(index, src.windows.setting.obs_frames,
+                                                       src.windows.setting.pred_frames)
+            if not len(self.picked):
+                raise ConfigError(f"{src.name}: no action has both sub-actions for HRI's 256 test windows")
+        self.scenes = (SceneInteractions(src) if interactions and src.scenes and index is not None
+                       and "sub_tags" in index.column_names
+                       and "traj" in getattr(src.windows, "modalities", ()) else None)  # Col-I/II, sub-categories
+        self.actions = None
+        if src.dataset == "h36m" and index is not None:
+            self.actions = np.asarray([h36m_action(q) for q in index.column("sequence").to_pylist()], dtype=object)
+
+    def groups(self, idx: np.ndarray) -> np.ndarray | None:
+        return self.tags[idx] if self.tags is not None else self.actions[idx] if self.actions is not None else None
+
+
+class _Scoring:
+    """The accumulators of one source's evaluation, fed a batch at a time."""
+
+    def __init__(self, model: nn.Module, src: Source, cfg: Config, w: _WindowGroups, inputs: Sequence[str] | None,
+                 mpjpe_ms: Sequence[int], horizons: Sequence[float] | None, nba_units: bool, paired_cv: bool,
+                 refuse_non_finite: bool, every: bool):
+        self.model, self.src, self.cfg, self.w, self.inputs = model, src, cfg, w, inputs
+        self.mpjpe_ms, self.horizons, self.units = mpjpe_ms, horizons, LED_UNITS if nba_units else 1.0
+        self.paired_cv, self.refuse, self.every = paired_cv, refuse_non_finite, every
+        self.protocol = POSE_PROTOCOLS.get(src.dataset)
+        self.acc: MetricAccumulator | None = None
+        self.cv_acc: MetricAccumulator | None = None
+        self.agents: list[str] = []
+        self.passes = 0
+
+    def add(self, idx: np.ndarray, b: Batch) -> None:
+        if self.acc is None:
+            p = self.protocol
+            self.acc = MetricAccumulator(b.fps, b.pred_frames, b.pose_pred_frames, self.horizons, self.mpjpe_ms,
+                                         self.units, pose_joints=p.unified_joints() if p else None,
+                                         pose_root=ROOT_JOINT if p else None,
+                                         world_pose=self.cfg.train.pose_mode == "displacement")
+            if self.paired_cv:
+                self.cv_acc = MetricAccumulator(b.fps, b.pred_frames, 0, self.horizons, (), self.units)
+        if self.every:
+            out, n = every_agent_outputs(self.model, b, self.inputs)
+        else:
+            out, n = self.model(b, inputs=self.inputs), b.size
+        self.passes += n
+        if self.refuse:
+            check_finite_output(out, b, idx, self.src.name)
+        pose = out.get("pose")
+        pose_ok = (b.y_pose_valid & out["pose_valid"]) if pose is not None else None
+        self.acc.update(out["traj"], out["scores"], b.y_traj, b.y_traj_valid, pose, b.y_pose, pose_ok,
+                        groups=self.w.groups(idx))
+        if self.w.scenes is not None:
+            self.w.scenes.add(b, idx, out)
+        if self.cv_acc is not None:
+            cv = constant_velocity(b)[:, :, None]
+            self.cv_acc.update(cv, torch.zeros(b.size, 1, device=cv.device), b.y_traj, b.y_traj_valid)
+            has = b.y_traj_valid.any(1).cpu().numpy()
+            self.agents += [f"{s}/{e}" for s, e, h in zip(b.meta["sequence"], b.meta["ego"], has) if h]
+
+    def result(self, batch_size: int) -> dict[str, Any]:
+        res = self.acc.result() if self.acc is not None else {"samples": 0}
+        if self.w.scenes is not None and self.acc is not None:
+            res.update(self.w.scenes.result(self.acc, self.model, self.cfg, batch_size, self.inputs))
+        if self.cv_acc is not None and self.acc is not None:
+            res["vs_cv"] = paired_comparison(self.acc, self.cv_acc, np.asarray(self.agents, dtype=object))
+        return res
+
+
+def _name_groups(res: dict[str, Any], w: _WindowGroups, windows: str) -> None:
+    """The accumulator's groups under their names: Human3.6M's actions (and their mean), or scene tags."""
+    if "by_group" in res and w.actions is not None:  # Human3.6M: per action, and the mean over actions
         res["by_action"] = res.pop("by_group")
         if "group_mean" in res:
             res["action_mean"] = res.pop("group_mean")
         res["hri_windows"] = windows == "hri256"
-        if skipped:
-            res["actions_left_out"] = skipped
+        if w.skipped:
+            res["actions_left_out"] = w.skipped
     elif "by_group" in res:  # the groups are the source's scene tags (Trajnet++: 1 static ... 4 non-interacting)
         res["by_tag"] = res.pop("by_group")
         res.pop("group_mean", None)
-    if protocol is not None and acc is not None and acc.ms:
-        res["mpjpe_protocol"] = {"description": protocol.description, "frame": "local (root-relative)",
-                                 "joints": [get_schema().joints[j] for j in protocol.unified_joints()]}
-    if isinstance(model, MirrorAverage):
-        res["test_mirror"] = True
-    if inputs is not None:
-        res["inputs"] = list(inputs)
-    if cut:
-        res["cut_short"] = True
-    if pose_noise_std:
-        res["pose_noise_std_mm"] = pose_noise_std
-    if pose_keep_ratio < 1:
-        res["pose_keep_ratio"] = pose_keep_ratio
-    return res
 
 
 def val_score(results: Sequence[dict[str, Any]]) -> float:

@@ -21,8 +21,9 @@ from unihumotion.reader import WindowBatch
 
 from ..checkpoint import load_checkpoint
 from ..config import Config
-from ..data import OBS_MODALITIES, prepare
+from ..data import OBS_MODALITIES, kept_agent_ids, prepare
 from ..model import MultiTransmotion
+from .every_agent import every_agent_capable, every_agent_outputs, reframe
 from .loading import model_from_checkpoint
 from .predict import to_world, world_pose
 
@@ -31,13 +32,16 @@ from .predict import to_world, world_pose
 class Prediction:
     """What :meth:`Predictor.predict` returns. For plain arrays (one scene): ``modes`` (K, Tp, 2) world metres,
     ``scores`` (K,) probabilities (softmax of the model's mode scores; ``best`` is the highest), ``pose``
-    (Tpp, J, 3) or None. For a reader batch of W windows each gets a leading W axis."""
+    (Tpp, J, 3) or None. For a reader batch of W windows each gets a leading W axis. In every-agent mode on plain
+    arrays, ``modes`` (N, K, Tp, 2) and ``scores`` (N, K) are the N agents the model keeps (``agents``: their rows
+    of the input, the ego first), and ``pose`` the ego's."""
 
     modes: np.ndarray
     scores: np.ndarray
     pose: np.ndarray | None  # world metres ("displacement" pose_mode) or root-relative metres; NaN: not predicted
     fps: float
     pose_mode: str
+    agents: np.ndarray | None = None  # every-agent mode, plain arrays: the input agent (row) of each prediction
 
     @property
     def best(self) -> np.ndarray | int:
@@ -82,20 +86,27 @@ class Predictor:
         return out
 
     @torch.no_grad()
-    def predict(self, observed: WindowBatch | Any, pose: Any = None, *, setting: str | None = None) -> Prediction:
+    def predict(self, observed: WindowBatch | Any, pose: Any = None, *, setting: str | None = None,
+                every_agent: bool = False) -> Prediction:
         """Predict from a reader :class:`~unihumotion.reader.WindowBatch` (world coordinates, any frame setting
         the model's time tables hold) or from plain arrays: ``observed`` (A, To, 2) and optional ``pose``
         (A, To, J, 3), with To the observed frames of the checkpoint's frame setting (``setting`` picks one when
         it was trained on several). As in training, the model keeps the ego and its ``train.neighbours`` nearest
         agents over the observed frames. A reader batch gives ``mtm predict``'s numbers when it holds the model's
-        modalities (the reader's default)."""
+        modalities (the reader's default). ``every_agent`` (a model with every agent's queries): every agent
+        from one pass; for a reader batch, each window's ego from the pass of its scene that keeps it, the same
+        windows as without (:mod:`mtm.inference.every_agent`)."""
+        if every_agent and not every_agent_capable(self.model):
+            raise UnihumotionError("every-agent prediction needs a model with every agent's queries "
+                                   "(model.neighbour_queries = true)", self.where)
         if isinstance(observed, WindowBatch) or hasattr(observed, "agent_mask"):
             if pose is not None:
                 raise UnihumotionError("a reader batch carries its own poses: give pose only with plain arrays")
             if getattr(observed, "origin", None) is not None:
                 raise UnihumotionError("this batch is in an ego frame: give the reader's world-coordinate batch")
-            return self._run(observed, single=False)
-        return self._run(self._arrays_batch(observed, pose, self._setting(setting)), single=True)
+            return self._run(observed, single=False, every_agent=every_agent)
+        return self._run(self._arrays_batch(observed, pose, self._setting(setting)), single=True,
+                         every_agent=every_agent)
 
     def _arrays_batch(self, observed: Any, pose: Any, fs: dict[str, Any]) -> WindowBatch:
         To, Tp, fps = int(fs["obs_frames"]), int(fs["pred_frames"]), float(fs["fps"])
@@ -125,19 +136,37 @@ class Predictor:
                            seen.any(1)[None] | (np.arange(A) == 0)[None], data, present,
                            absent=tuple(m for m in asked if m not in data))
 
-    def _run(self, wb: Any, single: bool) -> Prediction:
+    def _run(self, wb: Any, single: bool, every_agent: bool = False) -> Prediction:
         try:
             b = prepare(wb, self.cfg, train=False)
-            o = self.model(b.to(self.device))
+            b.meta["agent_ids"] = kept_agent_ids(wb, self.cfg)
+            if every_agent and not single:
+                o = every_agent_outputs(self.model, b.to(self.device))[0]
+            else:
+                o = self.model(b.to(self.device), every_agent=every_agent) if every_agent else self.model(b.to(self.device))
         except ValueError as err:  # frame rates or horizons the model's time tables do not hold
             raise UnihumotionError(f"{err}", self.where) from None
         o = {k: v.cpu() for k, v in o.items()}
+        if every_agent and single:
+            return self._every_agent_prediction(b, o)
         modes = to_world(b, o["traj"]).permute(0, 2, 1, 3).numpy()  # (B, K, Tp, 2), as mtm predict
         scores = torch.softmax(o["scores"], -1).numpy()
         pose = world_pose(b, o, self.cfg.train.pose_mode)
         if single:
             modes, scores, pose = modes[0], scores[0], None if pose is None else pose[0]
         return Prediction(modes, scores, pose, float(b.fps), self.cfg.train.pose_mode)
+
+    def _every_agent_prediction(self, b: Any, o: dict[str, torch.Tensor]) -> Prediction:
+        """One scene's every-agent outputs as a :class:`Prediction` of the agents the model kept, in world metres."""
+        ok = o["agents_valid"][0]
+        traj = o["agents_traj"][0][ok]  # (N, Tp, K, 2) in the ego's frame
+        zero = torch.zeros(traj.shape[0])
+        world = reframe(traj, b.origin.expand(traj.shape[0], 2), b.angle.expand(traj.shape[0]),
+                        torch.zeros(traj.shape[0], 2), zero)
+        pose = world_pose(b, o, self.cfg.train.pose_mode)
+        agents = b.meta["agent_ids"][0][ok.numpy()]
+        return Prediction(world.permute(0, 2, 1, 3).numpy(), torch.softmax(o["agents_scores"][0][ok], -1).numpy(),
+                          None if pose is None else pose[0], float(b.fps), self.cfg.train.pose_mode, agents)
 
 
 def load(checkpoint: str | Path, device: torch.device | str = "cpu") -> Predictor:

@@ -13,7 +13,11 @@ def constant_velocity(b: Batch) -> Tensor:
 
     Uses the last two valid observed positions (a gap between them is divided out); no velocity without two.
     """
-    x, ok = b.x["traj"][:, 0], b.valid["traj"][:, 0]  # (B, To, 2), (B, To)
+    return velocity_extrapolation(b.x["traj"][:, 0], b.valid["traj"][:, 0], b.pred_frames)
+
+
+def velocity_extrapolation(x: Tensor, ok: Tensor, pred_frames: int) -> Tensor:
+    """:func:`constant_velocity` of any tracks: observed positions x (N, To, 2), valid ok (N, To) -> (N, Tp, 2)."""
     B, To = ok.shape
     t = torch.arange(To, device=ok.device)
     last = torch.where(ok, t, -1).max(1).values  # (B,)
@@ -22,7 +26,7 @@ def constant_velocity(b: Batch) -> Tensor:
     p_last, p_prev = x[rows, last.clamp(min=0)], x[rows, prev.clamp(min=0)]
     gap = (last - prev).clamp(min=1).to(x.dtype)[:, None]
     v = torch.where((prev >= 0)[:, None], (p_last - p_prev) / gap, torch.zeros_like(p_last))  # per frame
-    steps = torch.arange(1, b.pred_frames + 1, device=x.device, dtype=x.dtype) + (To - 1 - last).to(x.dtype)[:, None]
+    steps = torch.arange(1, pred_frames + 1, device=x.device, dtype=x.dtype) + (To - 1 - last).to(x.dtype)[:, None]
     return p_last[:, None] + steps[..., None] * v[:, None]
 
 

@@ -35,7 +35,7 @@ from torch import Tensor, nn
 
 from ..config import MaskConfig, ModelConfig
 from ..data import Batch
-from .baselines import constant_velocity
+from .baselines import constant_velocity, velocity_extrapolation
 
 # token types; the trajectory/pose-3D ones go on to the social transformer
 TRAJ_OBS, TRAJ_QUERY, BOX3D, BOX2D, POSE3D_OBS, POSE3D_QUERY, POSE2D_OBS = range(7)
@@ -212,10 +212,12 @@ class SocialTokens:
 class EgoTokens:
     """The ego's tokens out of the social transformer."""
 
-    h: Tensor  # (B, n_ego, d)
+    h: Tensor  # (B, n_ego, d); with every agent's tokens computed (``every_agent``), (B, Ls, d)
     scene: Tensor  # (m,) scene of each ego token
     pos: Tensor  # (m,) its position in h
     layout: Tensor  # (m,) its layout position
+    every: SocialTokens | None = None  # every agent's tokens: row, layout, and position in h (``every_agent``)
+    every_pos: Tensor | None = None  # (n,) their positions in h
 
 
 class MultiTransmotion(nn.Module):
@@ -261,13 +263,23 @@ class MultiTransmotion(nn.Module):
             if m.padding_idx is not None:
                 m.weight.data[m.padding_idx].zero_()
 
-    def forward(self, b: Batch, inputs: Sequence[str] | None = None) -> dict[str, Tensor]:
+    def forward(self, b: Batch, inputs: Sequence[str] | None = None, every_agent: bool = False) -> dict[str, Tensor]:
+        """The ego's prediction; with ``every_agent`` (a model with ``neighbour_queries``) also every agent's
+        trajectory modes from its own queries, in the same pass: "agents_traj" (B, A, Tp, K, 2) in the batch's
+        (the ego's) frame, "agents_scores" (B, A, K) and "agents_valid" (B, A)."""
+        if every_agent and not self.cfg.neighbour_queries:
+            raise ValueError("every agent's prediction needs a model with every agent's queries "
+                             "(model.neighbour_queries = true)")
         valid, pose_q = self.token_validity(b, inputs)  # {modality: (B, A, T[, J])}, (B, Tpp, J)
         rows = self.agent_rows(b)  # (R, 2): (scene, agent), ego rows first within each scene
         tokens = self.agent_tokens(b, valid, pose_q, rows)  # slots (L,), features (R, L, 18), exists (R, L)
         social = self.cross_modality(tokens, rows)  # (n, d) trajectory and 3D-pose tokens of every agent
-        ego = self.social_transformer(social, rows, b.size)  # (B, n_ego, d)
-        return self.heads(b, tokens, ego, pose_q)
+        ego = (self.social_transformer(social, rows, b.size, every_agent=True) if every_agent
+               else self.social_transformer(social, rows, b.size))  # (B, n_ego, d)
+        out = self.heads(b, tokens, ego, pose_q)
+        if every_agent:
+            out.update(self.agent_trajectories(b, tokens, ego, rows))
+        return out
 
     def positional(self, typ: Tensor, grid: Tensor, joint: Tensor) -> Tensor:
         """What a token carries besides its coordinates: its type (modality bias / learned query), its time on the
@@ -475,9 +487,9 @@ class MultiTransmotion(nn.Module):
         return groups
 
     # ---------------------------------------------------------------- 4. social transformer, per scene
-    def social_transformer(self, st: SocialTokens, rows: Tensor, B: int) -> EgoTokens:
+    def social_transformer(self, st: SocialTokens, rows: Tensor, B: int, every_agent: bool = False) -> EgoTokens:
         """One sequence per scene, ordered by (agent, layout position) so that its ego's tokens come first; the last
-        layer computes only those (keys and values from the whole scene)."""
+        layer computes only those (keys and values from the whole scene), or every token with ``every_agent``."""
         scene, agent, dev = rows[:, 0], rows[:, 1], rows.device
         srt = torch.argsort(st.row * (st.layout.max() + 1) + st.layout)  # by (scene, agent, layout position)
         h, row, layout = st.h[srt], st.row[srt], st.layout[srt]
@@ -491,8 +503,9 @@ class MultiTransmotion(nn.Module):
         ego = agent[row] == 0
         n_ego = int(torch.bincount(tok_scene[ego], minlength=B).max())
         for i, blk in enumerate(self.social):
-            s = blk(s, mask, n_query=n_ego if i == len(self.social) - 1 else None)
-        return EgoTokens(self.ln_f(s), tok_scene[ego], pos[ego], layout[ego])  # (B, n_ego, d)
+            s = blk(s, mask, n_query=n_ego if i == len(self.social) - 1 and not every_agent else None)
+        every = SocialTokens(h[:0], row, layout) if every_agent else None
+        return EgoTokens(self.ln_f(s), tok_scene[ego], pos[ego], layout[ego], every, pos if every_agent else None)
 
     # ---------------------------------------------------------------- 5. heads on the ego's query tokens
     def heads(self, b: Batch, tok: AgentTokens, ego: EgoTokens, pose_q: Tensor) -> dict[str, Tensor]:
@@ -516,6 +529,30 @@ class MultiTransmotion(nn.Module):
         if cfg.cv_anchor:  # the modes are offsets from the constant-velocity extrapolation of the ego
             traj = traj + constant_velocity(b)[:, :, None, :]
         return {"traj": traj, "scores": self.score_head(traj_h.mean(1))}  # scores (B, K)
+
+    def agent_trajectories(self, b: Batch, tok: AgentTokens, ego: EgoTokens, rows: Tensor) -> dict[str, Tensor]:
+        """Every agent's K trajectory modes from its own trajectory queries (``every_agent``), as the ego's are
+        made (:meth:`_trajectory`), each anchored on its own constant velocity: {"agents_traj" (B, A, Tp, K, 2),
+        "agents_scores" (B, A, K), "agents_valid" (B, A)}, in the batch's frame. The ego's row is the ego's."""
+        cfg, (B, A), Tp = self.cfg, b.agent_mask.shape, b.pred_frames
+        every, pos = ego.every, ego.every_pos
+        assert every is not None and pos is not None
+        R, K = rows.shape[0], cfg.k_modes
+        q = tok.typ[every.layout] == TRAJ_QUERY
+        h = ego.h.new_zeros(R, Tp, ego.h.shape[-1])
+        r = every.row[q]
+        h[r, every.layout[q] - tok.start.get(TRAJ_QUERY, 0)] = ego.h[rows[r, 0], pos[q]]  # (R, Tp, d)
+        traj = self.traj_head(h).view(R, Tp, K, 2)
+        if cfg.cv_anchor:
+            traj = traj + velocity_extrapolation(b.x["traj"][rows[:, 0], rows[:, 1]],
+                                                 b.valid["traj"][rows[:, 0], rows[:, 1]], Tp)[:, :, None]
+        out_traj = traj.new_zeros(B, A, Tp, K, 2)
+        out_traj[rows[:, 0], rows[:, 1]] = traj
+        scores = traj.new_zeros(B, A, K)
+        scores[rows[:, 0], rows[:, 1]] = self.score_head(h.mean(1))
+        has = torch.zeros(B, A, dtype=torch.bool, device=traj.device)
+        has[rows[:, 0], rows[:, 1]] = torch.zeros(R, dtype=torch.bool, device=traj.device).index_fill_(0, r, True)
+        return {"agents_traj": out_traj, "agents_scores": scores, "agents_valid": has}
 
     def _pose(self, b: Batch, tok: AgentTokens, ego: EgoTokens) -> Tensor:
         B, Tpp, J, knots = b.size, b.pose_pred_frames, self.cfg.num_joints, self.cfg.pose_query_knots
