@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from mtm.config import load_config
+from mtm.config import ConfigError, load_config
 from mtm.data import prepare
 from mtm.model import MultiTransmotion
 from mtm.synthetic import FakeWindowSet
@@ -118,7 +118,8 @@ def test_api_every_agent_on_plain_arrays(paper_model):
     np.testing.assert_allclose(every.scores[0], ego.scores, atol=1e-5)
 
 
-def test_nba_defaults_to_every_agent(tmp_path):
+def test_every_agent_mode_is_asked_for_even_on_nba(tmp_path):
+    """Ego only unless asked: on NBA too, since the neighbours' queries are not trained (results/every-agent-nba)."""
     from mtm.data import open_data, open_sources
     from mtm.evaluation.evaluate import evaluate_source
     from mtm.inference.predict import use_every_agent
@@ -128,14 +129,16 @@ def test_nba_defaults_to_every_agent(tmp_path):
     cfg = load_config("tiny")
     cfg.model.neighbour_queries = True
     model = MultiTransmotion(cfg.model)
-    assert use_every_agent(model, "nba", None) and not use_every_agent(model, "trajnetpp", None)
-    assert not use_every_agent(model, "nba", False)
+    assert use_every_agent(model, True) and not use_every_agent(model, None) and not use_every_agent(model, False)
     cfg.model.neighbour_queries = False
-    assert not use_every_agent(MultiTransmotion(cfg.model), "nba", None)
+    with pytest.raises(ConfigError, match="every agent's queries"):
+        use_every_agent(MultiTransmotion(cfg.model), True)
     get_converter("nba").synthesize(tmp_path / "raw", seed=0, size=1)
     convert_dataset("nba", tmp_path / "raw", tmp_path / "out")
     src = open_sources(open_data(tmp_path / "out", False), "test", ["nba"], "")[0]
     cfg = load_config("tiny")
     cfg.model.neighbour_queries, cfg.train.neighbours = True, 10
-    r = evaluate_source(MultiTransmotion(cfg.model), src, cfg, every_agent=None, max_batches=1, batch_size=20)
+    model = MultiTransmotion(cfg.model)
+    assert evaluate_source(model, src, cfg, every_agent=None, max_batches=1, batch_size=20).get("every_agent") is None
+    r = evaluate_source(model, src, cfg, every_agent=True, max_batches=1, batch_size=20)
     assert r["every_agent"] is True and r["passes"] < r["samples"]

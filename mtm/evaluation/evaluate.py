@@ -132,15 +132,15 @@ def evaluate_source(model: nn.Module, src: Source, cfg: Config, *, batch_size: i
     ``refuse_non_finite`` is false (training's validation: its metrics are then null). ``interactions``: on the
     source's benchmark scenes with interaction tags (Trajnet++), also Col-I, Col-II and the results per
     interaction sub-category (:class:`mtm.evaluation.trajnet_metrics.SceneInteractions`; Col-II predicts the neighbours too).
-    ``every_agent``: each scene's windows scored from one every-agent pass (:mod:`mtm.inference.every_agent`; None:
-    for :data:`mtm.inference.predict.EVERY_AGENT_DATASETS` when the model can); the result then has ``every_agent``
-    and ``passes`` (windows run)."""
+    ``every_agent``: each scene's windows scored from one every-agent pass (:mod:`mtm.inference.every_agent`; None
+    or False: one ego-only pass per window, see :func:`mtm.inference.predict.use_every_agent`); the result then has
+    ``every_agent`` and ``passes`` (windows run)."""
     if windows not in WINDOW_CHOICES:
         raise ConfigError(f"windows must be one of {', '.join(WINDOW_CHOICES)}, got {windows!r}")
     protocol = POSE_PROTOCOLS.get(src.dataset)
     if mpjpe_ms is None or not len(mpjpe_ms):
         mpjpe_ms = protocol.mpjpe_ms if protocol else DEFAULT_MPJPE_MS
-    every = use_every_agent(model, src.dataset, every_agent)
+    every = use_every_agent(model, every_agent)
     was = model.training
     model.eval()
     w = _WindowGroups(src, windows, interactions)

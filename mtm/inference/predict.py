@@ -54,22 +54,20 @@ def world_pose(b: Batch, o: dict[str, torch.Tensor], pose_mode: str) -> np.ndarr
     return np.where(o["pose_valid"].cpu().numpy()[..., None], p, np.nan).astype(np.float32)
 
 
-EVERY_AGENT_DATASETS = frozenset({"nba"})
-"""Datasets whose benchmark scores every agent of a scene (NBA: all ten players): predicted in every-agent mode by
-default (:mod:`mtm.inference.every_agent`) when the model queries every agent's future."""
-
 COLUMNS = ["dataset", "split", "setting", "sequence", "ego", "start_frame", "scene_id", "fps", "pred_frames", "k",
            "best", "scores", "traj", "pose_frames", "pose_mode", "pose"]
 
 
-def use_every_agent(model: Any, dataset: str, every_agent: bool | None) -> bool:
-    """Whether to predict ``dataset`` in every-agent mode: ``every_agent`` if given (True refused for a model that
-    cannot), else on for :data:`EVERY_AGENT_DATASETS` when the model can."""
-    able = every_agent_capable(model)
-    if every_agent and not able:
+def use_every_agent(model: Any, every_agent: bool | None) -> bool:
+    """Whether to predict in every-agent mode: only when asked (True refused for a model that cannot).
+
+    Not the default on NBA, though its benchmark scores every player: training supervises the ego's queries
+    alone, so a neighbour's modes come from queries no loss has trained, and on the NBA sample they scored
+    2.6 x the ego-only minADE (``results/every-agent-nba``, docs/benchmarks_model.md)."""
+    if every_agent and not every_agent_capable(model):
         raise ConfigError("every-agent mode needs one model with every agent's queries (model.neighbour_queries = "
                           "true; not an ensemble or --test-mirror)")
-    return able and dataset in EVERY_AGENT_DATASETS if every_agent is None else every_agent
+    return bool(every_agent)
 
 
 @torch.no_grad()
@@ -83,8 +81,8 @@ def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split:
     :func:`write_trajnetpp_predictions`). Only the frame settings the checkpoint was trained on are predicted
     unless ``setting`` or ``any_setting`` asks for others (:func:`mtm.scope.scope_sources`); ``log`` gets the
     lines naming the skipped ones and the warning for settings unlike training's. ``every_agent``: predict each
-    scene's windows from one every-agent pass (:mod:`mtm.inference.every_agent`; None: for
-    :data:`EVERY_AGENT_DATASETS` when the model can)."""
+    scene's windows from one every-agent pass (:mod:`mtm.inference.every_agent`; None or
+    False: one ego-only pass per window, see :func:`use_every_agent`)."""
     if fmt not in FORMATS:
         raise ConfigError(f"unknown prediction format {fmt!r}; valid: {', '.join(FORMATS)}")
     if fmt == "parquet":
@@ -98,7 +96,7 @@ def predict(checkpoint: str | Path, data: str | Path, out: str | Path, *, split:
     sources = _scoped_sources(ds, ck, data, split, setting, any_setting, datasets, scenes, log)
     cols: dict[str, list] = {k: [] for k in COLUMNS if scenes or k != "scene_id"}
     for src in sources:
-        every = use_every_agent(model, src.dataset, every_agent)
+        every = use_every_agent(model, every_agent)
         scene_ids = src.windows.index["scene_id"].to_numpy() if scenes else None
         for idx, b in batches(src, cfg, batch_size, progress=progress):
             if scene_ids is not None:
