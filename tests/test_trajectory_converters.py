@@ -112,6 +112,58 @@ def test_chunks_written_in_workers_give_the_same_bytes_for_any_worker_count(tmp_
     assert validate(tmp_path / "w2").ok
 
 
+def test_convert_command_needs_no_pandas_and_writes_the_same_bytes(tmp_path, monkeypatch):
+    """The convert command hides pandas (pyarrow would import it, 0.25 s, to ask whether an array is a pandas
+    object): the conversion, in this process and in the workers, runs without it and writes the bytes of a
+    conversion with pandas at hand."""
+    from unihumotion import workers
+
+    raw = synth(tmp_path, "trajnetpp", size=3)
+    monkeypatch.setattr(workers, "CHUNK_BYTES", (1, 1 << 40))  # a chunk per file: the workers run
+    convert_dataset("trajnetpp", raw, tmp_path / "with")
+    script = (
+        "import sys\n"
+        "from unihumotion import workers\n"
+        "from unihumotion.convert import convert_dataset\n"
+        "real = workers.convert_chunk\n"
+        "def chunk(*a, **k):\n"
+        "    got = real(*a, **k)\n"
+        "    if 'pandas' in sys.modules:\n"
+        "        raise RuntimeError('pandas imported in a worker')\n"
+        "    return got\n"
+        "workers.convert_chunk = chunk\n"
+        "workers.CHUNK_BYTES = (1, 1 << 40)\n"
+        "with workers.pandas_hidden():\n"
+        f"    convert_dataset('trajnetpp', {str(raw)!r}, {str(tmp_path / 'hidden')!r}, workers=2)\n"
+        "assert 'pandas' not in sys.modules, 'pandas imported'\n"
+        "import pandas\n"  # and it comes back afterwards
+        "print('ok')\n")
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr
+    assert tree_bytes(tmp_path / "hidden") == tree_bytes(tmp_path / "with")
+
+
+def test_row_lookup_of_one_sequence_with_numpy_agrees_with_pandas():
+    """The rows of one sequence given as an integer are looked up with numpy alone; any others with pandas: the
+    same answers."""
+    from unihumotion.tables import RowLookup
+
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        n = int(rng.integers(0, 40))
+        agent, frame = rng.integers(-5, 5, n), rng.integers(0, 20, n)
+        fast = RowLookup(np.zeros(n, np.int64), agent, frame)
+        slow = RowLookup(np.full(n, "s", dtype=object), agent, frame)
+        ask, at = rng.integers(-7, 7, 30), rng.integers(-3, 25, 30)[:, None] + np.arange(4)
+        got = fast.contains(None, None, at, codes=fast.pairs(np.zeros(30, np.int64), ask)[:, None])
+        want = slow.contains(None, None, at, codes=slow.pairs(np.full(30, "s", dtype=object), ask)[:, None])
+        assert (got == want).all()
+        assert not fast.contains(np.ones(30, np.int64), ask, at[:, 0]).any()  # another sequence: no rows
+
+
 def test_parquet_hdf5_round_trip(tmp_path):
     raw = synth(tmp_path, "eth_ucy")
     convert_dataset("eth_ucy", raw, tmp_path / "pq")

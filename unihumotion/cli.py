@@ -87,13 +87,16 @@ class ConvertGroup(click.Group):
         def run(ctx: click.Context, raw: Path, out: Path, quiet: bool, as_json: bool, progress: bool | None,
                 **kw: Any) -> None:
             from .convert import convert_dataset
+            from .workers import pandas_hidden
 
             options = {o.name: kw.pop(o.name) for o in cls.options}
-            entry = convert_dataset(name, raw, out, fps=kw["fps"], settings=kw["settings"] or None, fmt=kw["fmt"],
-                                    split=kw["split"] or None, workers=kw["workers"], overwrite=kw["overwrite"],
-                                    stride=kw["stride"], max_gap=kw["max_gap"], num_shards=kw["num_shards"],
-                                    shard_index=kw["shard_index"], options=options, progress=progress,
-                                    follow_symlinks=kw["follow_symlinks"], lock_timeout=kw["lock_timeout"])
+            with pandas_hidden():  # pyarrow would import it (0.25 s); this process ends after the conversion
+                entry = convert_dataset(name, raw, out, fps=kw["fps"], settings=kw["settings"] or None,
+                                        fmt=kw["fmt"], split=kw["split"] or None, workers=kw["workers"],
+                                        overwrite=kw["overwrite"], stride=kw["stride"], max_gap=kw["max_gap"],
+                                        num_shards=kw["num_shards"], shard_index=kw["shard_index"], options=options,
+                                        progress=progress, follow_symlinks=kw["follow_symlinks"],
+                                        lock_timeout=kw["lock_timeout"])
             rows = sum(entry.frames.values())
             if as_json:
                 echo_json({"dataset": name, "out": str(out), "sequences": entry.sequences, "agents": entry.agents,

@@ -425,20 +425,37 @@ def dense_to_table(seqs: list[DenseSequence]) -> pa.Table:
 
 
 class RowLookup:
-    """Fast membership test for (sequence, agent, frame) keys among track rows (e.g. where traj is present)."""
+    """Fast membership test for (sequence, agent, frame) keys among track rows (e.g. where traj is present).
+
+    The rows of one sequence given as one integer (what a conversion asks about, for its source scenes) are looked
+    up with numpy alone, so that a conversion needs no pandas (:func:`unihumotion.workers.pandas_hidden`); any
+    other rows with pandas' hash tables."""
 
     def __init__(self, sequence: np.ndarray, agent: np.ndarray, frame: np.ndarray, keep: np.ndarray | None = None):
-        import pandas as pd
-
         if keep is not None:
             sequence, agent, frame = sequence[keep], agent[keep], frame[keep]
-        codes, self._pairs = pd.factorize(pd.MultiIndex.from_arrays([sequence, agent]))
+        sequence, agent = np.asarray(sequence), np.asarray(agent)
+        self._one: int | None = None  # the one sequence, when the agents alone are coded (numpy)
+        if sequence.dtype.kind in "iu" and agent.dtype.kind in "iu" and (sequence == sequence[:1]).all():
+            self._one = int(sequence[0]) if len(sequence) else 0
+            self._agents, codes = np.unique(agent.astype(np.int64), return_inverse=True)
+        else:
+            import pandas as pd
+
+            codes, self._pairs = pd.factorize(pd.MultiIndex.from_arrays([sequence, agent]))
         self._span = int(frame.max()) + 1 if len(frame) else 1
-        self._keys = np.sort(codes.astype(np.int64) * self._span + frame)
+        self._keys = np.sort(codes.astype(np.int64).reshape(-1) * self._span + frame)
 
     def pairs(self, sequence: np.ndarray, agent: np.ndarray) -> np.ndarray:
         """The code of each (sequence, agent) pair, -1 where it has no row: what :meth:`contains` takes instead of
         the pairs, when the same pairs are asked about on many frames."""
+        if self._one is not None:
+            agent = np.asarray(agent)
+            if not len(self._agents) or agent.dtype.kind not in "iu":
+                return np.full(agent.shape, -1, dtype=np.int64)
+            where = np.minimum(np.searchsorted(self._agents, agent), len(self._agents) - 1)
+            found = (self._agents[where] == agent) & (np.asarray(sequence) == self._one)
+            return np.where(found, where, -1).astype(np.int64)
         import pandas as pd
 
         return self._pairs.get_indexer(pd.MultiIndex.from_arrays([sequence, agent]))

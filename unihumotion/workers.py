@@ -13,10 +13,13 @@ output bytes do not depend on the number of workers.
 
 from __future__ import annotations
 
+import importlib.abc
 import multiprocessing as mp
 import os
 import signal
+import sys
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -238,8 +241,8 @@ def converted(conv: Converter, raw: Path, options: dict[str, Any], refs: list[Se
             yield convert_chunk(conv, chunk, job, i, progress)
         return
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    if ctx.get_start_method() == "fork":
-        pa.array(np.zeros(1))  # pyarrow imports pandas on its first numpy conversion (0.4 s): here, not per worker
+    if ctx.get_start_method() == "fork":  # pyarrow imports pandas on its first numpy conversion (0.25 s): here,
+        pa.array(np.zeros(1))  # not per worker, unless pandas is hidden (pandas_hidden)
     with ctx.Pool(min(workers, len(work)), _init_worker, (str(raw), options, job)) as pool:
         for result, error in pool.imap(_convert_in_worker, work, chunksize=1):
             if error is not None:
@@ -247,6 +250,33 @@ def converted(conv: Converter, raw: Path, options: dict[str, Any], refs: list[Se
             if progress is not None:
                 progress(result.refs)
             yield _expanded(result)
+
+
+class _NoPandas(importlib.abc.MetaPathFinder):
+    def find_spec(self, name: str, path: Any = None, target: Any = None) -> None:
+        if name == "pandas" or name.startswith("pandas."):
+            raise ModuleNotFoundError(f"pandas is hidden while converting: {name}", name=name)
+        return None
+
+
+@contextmanager
+def pandas_hidden() -> Iterator[None]:
+    """pandas cannot be imported inside (unless it already is), in this process and the workers forked inside.
+
+    pyarrow imports pandas (0.25 s) on its first conversion of a numpy array, only to ask whether the array is a
+    pandas object, and a conversion needs no pandas (:class:`unihumotion.tables.RowLookup` looks up one
+    sequence's rows with numpy). pyarrow then takes pandas for missing until it is asked for a pandas object, so
+    the ``convert`` command, which ends after its conversion, converts inside; :func:`convert_dataset` called from
+    Python does not."""
+    if "pandas" in sys.modules:
+        yield
+        return
+    finder = _NoPandas()
+    sys.meta_path.insert(0, finder)
+    try:
+        yield
+    finally:
+        sys.meta_path.remove(finder)
 
 
 _WORKER: dict[str, Any] = {}  # this worker process's converter and job
