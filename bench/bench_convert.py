@@ -203,17 +203,13 @@ def bench_workers(names: list[str], repeats: int) -> dict:
         opts = options_for(name, raw)
         pairs: list[dict] = []
         loads: list[float] = []
-
-        def before(out=out):
-            shutil.rmtree(out, ignore_errors=True)
-            loads.append(load1())
-
         two = cli("convert", name, str(raw), str(out), "--quiet", "--workers", "2", *opts)
         one = cli("convert", name, str(raw), str(out), "--quiet", *opts)
         ra, rb = [], []
         for _ in range(repeats):  # as paired(), keeping every pair
             for cmd, acc in ((two, ra), (one, rb)):
-                before()
+                shutil.rmtree(out, ignore_errors=True)
+                loads.append(load1())
                 acc.append(measure(cmd))
         shutil.rmtree(out, ignore_errors=True)
         for i, (a, b) in enumerate(zip(ra, rb)):
