@@ -13,6 +13,7 @@ import torch
 from click.testing import CliRunner
 
 from mtm.cli import main
+from mtm.navigate.evaluate import mcnemar_exact, paired_collisions
 from mtm.navigate.navigator import RobotParams, collides, robot_velocity, step_gaps
 from mtm.navigate.predictors import make_predictor, positions_at, resample_history
 from mtm.navigate.scenario import ROBOT_GOAL, ROBOT_START, Episode, Scenario
@@ -32,6 +33,42 @@ def _has_jupedsim() -> bool:
 needs_jupedsim = pytest.mark.skipif(
     not _has_jupedsim(),
     reason="jupedsim not installed (pip install 'unihumotion[nav]'): the crowd simulator is needed")
+
+
+# ------------------------------------------------------------------------------------------ paired collision test
+@pytest.mark.parametrize("only_a, only_b, p", [
+    (0, 0, 1.0),  # no discordant pair: no evidence either way
+    (0, 5, 2 / 32),  # 5 of 5 one way: 2 * (1/2)^5
+    (5, 0, 2 / 32),  # symmetric
+    (1, 9, 2 * 11 / 1024),  # 2 * (C(10,0) + C(10,1)) / 2^10
+    (2, 8, 2 * 56 / 1024),  # 2 * (1 + 10 + 45) / 2^10
+    (3, 3, 1.0),  # balanced: capped at 1
+    (0, 1, 1.0),  # a single discordant pair can never be significant
+])
+def test_exact_mcnemar_on_known_tables(only_a: int, only_b: int, p: float) -> None:
+    assert mcnemar_exact(only_a, only_b) == pytest.approx(p, rel=1e-12)
+
+
+def test_exact_mcnemar_matches_the_binomial_test_and_rejects_negatives() -> None:
+    for a, b in ((4, 17), (12, 20), (0, 7), (30, 31)):  # the binomial test: outcomes no likelier than the one seen
+        n = a + b
+        pmf = [math.comb(n, k) / 2**n for k in range(n + 1)]
+        assert mcnemar_exact(a, b) == pytest.approx(min(1.0, sum(q for q in pmf if q <= pmf[a] * (1 + 1e-9))))
+    with pytest.raises(ValueError):
+        mcnemar_exact(-1, 3)
+
+
+def test_paired_collisions_counts_the_discordant_episodes() -> None:
+    a = [True, True, False, False, True, False]  # this run
+    b = [True, False, True, True, True, True]  # the baseline
+    out = paired_collisions(a, b)
+    assert (out["collision_only_this"], out["collision_only_baseline"], out["collision_both"]) == (1, 3, 2)
+    assert out["collision_rate_diff"] == pytest.approx((3 - 5) / 6)
+    lo, hi = out["collision_rate_diff_95ci"]
+    assert lo <= out["collision_rate_diff"] <= hi
+    assert out["collision_mcnemar_p"] == pytest.approx(10 / 16)  # 1 against 3: 2 * (1 + 4) / 2^4
+    with pytest.raises(ValueError):
+        paired_collisions([True], [True, False])
 
 
 # ------------------------------------------------------------------------------------------ collision geometry

@@ -124,9 +124,38 @@ def summarise(results: Sequence[EpisodeResult], name: str, dt: float) -> dict[st
     return out
 
 
+def mcnemar_exact(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value from the discordant pairs: ``only_a`` episodes where only A has the event,
+    ``only_b`` where only B has it. Under no difference each discordant pair is a fair coin, so p is twice the
+    smaller binomial(n, 1/2) tail, capped at 1 (1 when there is no discordant pair)."""
+    n, k = int(only_a) + int(only_b), min(int(only_a), int(only_b))
+    if min(only_a, only_b) < 0:
+        raise ValueError("discordant counts cannot be negative")
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
+def paired_collisions(a: Sequence[bool], b: Sequence[bool], index: Sequence[int] | None = None) -> dict[str, Any]:
+    """A's collisions against B's on the same episodes: the discordant and concordant counts, the rate
+    difference A - B with a 95 % bootstrap interval over episodes, and the exact McNemar p-value."""
+    x, y = np.asarray(a, bool), np.asarray(b, bool)
+    if x.shape != y.shape:
+        raise ValueError("paired collisions must cover the same episodes")
+    only_a, only_b = int((x & ~y).sum()), int((~x & y).sum())
+    d = x.astype(float) - y.astype(float)
+    idx = np.arange(d.size) if index is None else np.asarray(index)
+    return {"episodes": int(d.size), "collision_only_this": only_a, "collision_only_baseline": only_b,
+            "collision_both": int((x & y).sum()), "collision_rate_diff": float(d.mean()) if d.size else math.nan,
+            "collision_rate_diff_95ci": list(cluster_bootstrap(d, idx)) if d.size else [math.nan, math.nan],
+            "collision_mcnemar_p": mcnemar_exact(only_a, only_b)}
+
+
 def paired(results: Sequence[EpisodeResult], baseline: Sequence[EpisodeResult]) -> dict[str, Any]:
     """This run minus the baseline on the same episodes: collision and success rate differences and the completion
-    time difference over the episodes both completed, each with a 95 % bootstrap interval over episodes."""
+    time difference over the episodes both completed, each with a 95 % bootstrap interval over episodes; the
+    collisions' discordant counts and exact McNemar p-value (:func:`paired_collisions`)."""
     if [r.index for r in results] != [r.index for r in baseline]:
         raise ValueError("paired results must cover the same episodes")
     idx = np.array([r.index for r in results])
@@ -135,6 +164,9 @@ def paired(results: Sequence[EpisodeResult], baseline: Sequence[EpisodeResult]) 
         d = np.array([float(a.outcome == o) - float(b.outcome == o) for a, b in zip(results, baseline)])
         out[f"{o}_rate_diff"] = float(d.mean()) if d.size else math.nan
         out[f"{o}_rate_diff_95ci"] = list(cluster_bootstrap(d, idx)) if d.size else [math.nan, math.nan]
+    col = paired_collisions([r.outcome == "collision" for r in results], [r.outcome == "collision" for r in baseline],
+                            idx)
+    out.update({k: v for k, v in col.items() if k.startswith("collision_") and "rate_diff" not in k})
     both = [(a.time, b.time, a.index) for a, b in zip(results, baseline) if a.outcome == b.outcome == "success"]
     if both:
         d = np.array([a - b for a, b, _ in both])
