@@ -131,8 +131,8 @@ def _scope(sources, ck, setting: str, any_setting: bool, datasets: list[str], da
 _every_agent = click.option(
     "--every-agent/--ego-only", "every_agent", default=None,
     help="predict each scene's agents from one pass of a model with every agent's queries (model.neighbour_queries "
-         "= true), or one ego-only pass per window  [default: ego only; a neighbour's queries are not trained, "
-         "docs/benchmarks_model.md]")
+         "= true), or one ego-only pass per window  [default: ego only; every agent is 7x faster per "
+         "trajectory, and predicts well only for a model trained with train.every_agent_loss]")
 _any_setting = click.option("--any-setting", is_flag=True,
                             help="score every frame setting present, also those the checkpoint was not trained on "
                             "(one warning line names those whose frames or fps differ)")

@@ -188,6 +188,9 @@ class TrainConfig:
     w_traj: float = 1.0
     w_score: float = 1.0  # paper: 0.1
     w_pose: float = 1.0
+    # > 0: every other agent's future is trained too, its WTA and score losses weighted by this (the model then
+    # needs model.neighbour_queries); 0: the ego's alone. What makes --every-agent predict (results/every-agent-nba)
+    every_agent_loss: float = 0.0
     val_every: int = 1  # epochs
     val_batches: int = 0  # 0 = the whole val split
     save_every: int = 200  # steps between last.pt writes
@@ -367,6 +370,9 @@ def _train_checks(t: TrainConfig, m: ModelConfig) -> list[tuple[bool, str]]:
          "model.k_modes = 1"),
         (0.0 <= t.ema_decay < 1.0, "train.ema_decay must be in [0, 1) (0 = no weight average)"),
         (min(t.w_traj, t.w_score, t.w_pose) >= 0, "train.w_traj, w_score and w_pose must be >= 0"),
+        (t.every_agent_loss >= 0, "train.every_agent_loss must be >= 0"),
+        (t.every_agent_loss == 0 or (m.neighbour_queries and m.predict_traj),
+         "train.every_agent_loss > 0 trains every agent's queries: it needs model.neighbour_queries = true"),
         (t.val_every >= 1 and t.log_every >= 1, "train.val_every and train.log_every must be >= 1"),
         (min(t.val_batches, t.save_every, t.max_steps) >= 0, "train.val_batches, save_every and max_steps "
          "must be >= 0"),

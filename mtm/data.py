@@ -53,6 +53,8 @@ class Batch:
     angle: Tensor  # (B,) rotation applied about z (radians)
     pose_ref: Tensor  # (B, J, 3) world pose the ego's displacement is counted from (NaN if none)
     meta: dict[str, Any] = field(default_factory=dict)  # dataset, split, setting, sequence, ego, start_frame
+    y_agents: Tensor | None = None  # (B, A, Tp, 2) every agent's future (train.every_agent_loss > 0), else None
+    y_agents_valid: Tensor | None = None  # (B, A, Tp)
 
     @property
     def size(self) -> int:
@@ -63,7 +65,9 @@ class Batch:
         return Batch(self.fps, self.obs_frames, self.pred_frames, self.pose_obs_frames, self.pose_pred_frames,
                      mv(self.agent_mask), {k: mv(v) for k, v in self.x.items()}, {k: mv(v) for k, v in self.valid.items()},
                      mv(self.y_traj), mv(self.y_traj_valid), mv(self.y_pose), mv(self.y_pose_valid), mv(self.origin),
-                     mv(self.angle), mv(self.pose_ref), self.meta)
+                     mv(self.angle), mv(self.pose_ref), self.meta,
+                     None if self.y_agents is None else mv(self.y_agents),
+                     None if self.y_agents_valid is None else mv(self.y_agents_valid))
 
 
 def _take(a: np.ndarray, sel: np.ndarray) -> np.ndarray:
@@ -236,7 +240,19 @@ def _batch(norm: dict[str, np.ndarray], ok: dict[str, np.ndarray], amask: np.nda
     else:
         y_pose, y_pose_ok = torch.zeros(W, 0, J, 3), torch.zeros(W, 0, J, dtype=torch.bool)
     return Batch(fps, To, Tp, tpo, tpp, torch.from_numpy(amask), x, valid, y_traj, y_traj_ok, y_pose, y_pose_ok,
-                 torch.from_numpy(origin), torch.from_numpy(angle.astype(np.float32)), torch.from_numpy(pose_ref), meta)
+                 torch.from_numpy(origin), torch.from_numpy(angle.astype(np.float32)), torch.from_numpy(pose_ref), meta,
+                 *_agent_futures(norm, ok, amask, cfg, To))
+
+
+def _agent_futures(norm: dict[str, np.ndarray], ok: dict[str, np.ndarray], amask: np.ndarray, cfg: Config,
+                   To: int) -> tuple[Tensor | None, Tensor | None]:
+    """Every agent slot's future (B, A, Tp, 2) and its validity, in the ego's frame, where training needs them
+    (``train.every_agent_loss``); else (None, None)."""
+    if cfg.train.every_agent_loss <= 0 or "traj" not in norm:
+        return None, None
+    y = torch.from_numpy(np.ascontiguousarray(norm["traj"][:, :, To:]))
+    y_ok = torch.from_numpy(np.ascontiguousarray(ok["traj"][:, :, To:] & amask[:, :, None]))
+    return y, y_ok
 
 
 # ---------------------------------------------------------------------------------------------- sources and plans

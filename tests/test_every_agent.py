@@ -1,5 +1,6 @@
 """Issue 29: every agent of a scene from one pass (``model(b, every_agent=True)``, ``mtm predict / eval
---every-agent``, ``mtm.load(...).predict(..., every_agent=True)``), the default on NBA."""
+--every-agent``, ``mtm.load(...).predict(..., every_agent=True)``), trained by ``train.every_agent_loss``; asked
+for, never the default."""
 
 from __future__ import annotations
 
@@ -43,6 +44,48 @@ def test_every_agent_pass_gives_each_agent_and_the_ego_as_the_ego_only_pass():
         torch.testing.assert_close(every[f"agents_{k}"][:, 0], ego[k], atol=1e-5, rtol=1e-5)
     # a neighbour's modes are its own: anchored on its constant velocity, not the ego's
     assert not torch.allclose(every["agents_traj"][:, 1], every["agents_traj"][:, 0])
+
+
+def test_every_agent_loss_trains_the_neighbours_queries():
+    """With ``train.every_agent_loss`` the batch carries every agent's future and the loss counts each
+    neighbour's best mode: the gradient reaches the trajectory head through a neighbour's prediction."""
+    from mtm.model.losses import agents_loss, compute_loss
+
+    torch.manual_seed(0)
+    cfg, b = _paper_batch()
+    assert b.y_agents is None  # not carried unless trained on
+    cfg.train.every_agent_loss = 0.5
+    cfg.validate()
+    ws = FakeWindowSet(n=3, agents=6, obs=8, pred=12, fps=2.5, modalities=("traj",))
+    b = prepare(ws.batch(range(3)), cfg)
+    B, A = b.agent_mask.shape
+    assert b.y_agents.shape == (B, A, b.pred_frames, 2) and b.y_agents_valid.shape == (B, A, b.pred_frames)
+    torch.testing.assert_close(b.y_agents[:, 0], b.y_traj)  # the ego's row is the ego's future
+    assert not b.y_agents_valid[~b.agent_mask].any()
+    model = MultiTransmotion(cfg.model)
+    out = model(b, every_agent=True)
+    loss, parts = compute_loss(out, b, cfg.train)
+    wta, ce = agents_loss(out, b)
+    assert parts["wta_agents"] == pytest.approx(float(wta.detach()))
+    assert parts["ce_agents"] == pytest.approx(float(ce.detach()))
+    assert float(wta.detach()) > 0
+    ego_only, _ = compute_loss(model(b), b, cfg.train)
+    assert float(loss.detach()) == pytest.approx(float(ego_only.detach()) + 0.5 * (float(wta.detach()) + cfg.train.w_score * float(ce.detach())),
+                                        rel=1e-5)
+    model.zero_grad()
+    wta.backward()
+    assert model.traj_head.weight.grad.abs().sum() > 0
+
+
+def test_every_agent_loss_needs_every_agents_queries():
+    cfg = load_config("tiny")
+    cfg.train.every_agent_loss = 1.0
+    with pytest.raises(ConfigError, match="neighbour_queries"):
+        cfg.validate()
+    cfg.train.every_agent_loss = -1.0
+    cfg.model.neighbour_queries = True
+    with pytest.raises(ConfigError, match="every_agent_loss must be >= 0"):
+        cfg.validate()
 
 
 def test_every_agent_needs_every_agents_queries():
@@ -119,7 +162,7 @@ def test_api_every_agent_on_plain_arrays(paper_model):
 
 
 def test_every_agent_mode_is_asked_for_even_on_nba(tmp_path):
-    """Ego only unless asked: on NBA too, since the neighbours' queries are not trained (results/every-agent-nba)."""
+    """Ego only unless asked, on NBA too: one ego-only pass per window predicts better (results/every-agent-nba)."""
     from mtm.data import open_data, open_sources
     from mtm.evaluation.evaluate import evaluate_source
     from mtm.inference.predict import use_every_agent
@@ -137,8 +180,24 @@ def test_every_agent_mode_is_asked_for_even_on_nba(tmp_path):
     convert_dataset("nba", tmp_path / "raw", tmp_path / "out")
     src = open_sources(open_data(tmp_path / "out", False), "test", ["nba"], "")[0]
     cfg = load_config("tiny")
-    cfg.model.neighbour_queries, cfg.train.neighbours = True, 10
+    cfg.model.neighbour_queries, cfg.train.neighbours, cfg.train.every_agent_loss = True, 10, 1.0
     model = MultiTransmotion(cfg.model)
     assert evaluate_source(model, src, cfg, every_agent=None, max_batches=1, batch_size=20).get("every_agent") is None
     r = evaluate_source(model, src, cfg, every_agent=True, max_batches=1, batch_size=20)
     assert r["every_agent"] is True and r["passes"] < r["samples"]
+
+
+def test_training_with_every_agent_loss_logs_the_neighbours_loss(trajnet_out: Path, tmp_path: Path):
+    """``mtm train`` with ``train.every_agent_loss``: the steps run the every-agent pass, the log has the
+    neighbours' losses, and the checkpoint's config keeps the weight."""
+    from mtm.checkpoint import load_checkpoint
+    from mtm.training import train
+
+    cfg = load_config("tiny")
+    cfg.train.save_every, cfg.train.batch_size, cfg.train.setting = 0, 8, "trajnetpp"
+    cfg.model.neighbour_queries, cfg.train.every_agent_loss = True, 1.0
+    train(trajnet_out, cfg, tmp_path / "run", max_steps=2, progress=False, log=lambda *_: None)
+    steps = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    logged = [r for r in steps if "wta_agents" in r]
+    assert logged and all(np.isfinite(r["wta_agents"]) and r["wta_agents"] > 0 for r in logged)
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["config"]["train"]["every_agent_loss"] == 1.0

@@ -61,9 +61,10 @@ COLUMNS = ["dataset", "split", "setting", "sequence", "ego", "start_frame", "sce
 def use_every_agent(model: Any, every_agent: bool | None) -> bool:
     """Whether to predict in every-agent mode: only when asked (True refused for a model that cannot).
 
-    Not the default on NBA, though its benchmark scores every player: training supervises the ego's queries
-    alone, so a neighbour's modes come from queries no loss has trained, and on the NBA sample they scored
-    2.6 x the ego-only minADE (``results/every-agent-nba``, docs/benchmarks_model.md)."""
+    Not the default, on NBA either, though its benchmark scores every player. Trained on the ego's future alone,
+    a neighbour's modes come from untrained queries (minADE 3.604 against 1.394 ego only on the NBA sample);
+    trained on every agent's (``train.every_agent_loss``), they still trail one ego-only pass per window, 1.491
+    against 1.313 (``results/every-agent-nba``). The mode is for speed: 7x per trajectory."""
     if every_agent and not every_agent_capable(model):
         raise ConfigError("every-agent mode needs one model with every agent's queries (model.neighbour_queries = "
                           "true; not an ensemble or --test-mirror)")

@@ -39,5 +39,24 @@ def compute_loss(out: dict[str, Tensor], b: Batch, w: TrainConfig) -> tuple[Tens
         pj = mpjpe(out["pose"], b.y_pose, ok)
         total = total + w.w_pose * pj
         parts["mpjpe"] = float(pj.detach())
+    if w.every_agent_loss > 0 and "agents_traj" in out and b.y_agents is not None:
+        wta_n, ce_n = agents_loss(out, b)
+        total = total + w.every_agent_loss * (w.w_traj * wta_n + w.w_score * ce_n)
+        parts["wta_agents"], parts["ce_agents"] = float(wta_n.detach()), float(ce_n.detach())
     parts["loss"] = float(total.detach())
     return total, parts
+
+
+def agents_loss(out: dict[str, Tensor], b: Batch) -> tuple[Tensor, Tensor]:
+    """The WTA and score losses of every agent but the ego (``out["agents_traj"]``, the every-agent pass), over
+    the agents with a query and a valid future frame."""
+    traj = out["agents_traj"][:, 1:]  # (B, A-1, Tp, K, 2)
+    B, A1, Tp, K, _ = traj.shape
+    y, ok = b.y_agents[:, 1:].reshape(B * A1, Tp, 2), b.y_agents_valid[:, 1:].reshape(B * A1, Tp)
+    ade = mode_ade(traj.reshape(B * A1, Tp, K, 2), y, ok)  # (B (A-1), K)
+    has = ok.any(1) & out["agents_valid"][:, 1:].reshape(-1)
+    best = ade.argmin(1)
+    n = has.sum().clamp(min=1)
+    wta = (ade.gather(1, best[:, None])[:, 0] * has).sum() / n
+    ce = (F.cross_entropy(out["agents_scores"][:, 1:].reshape(B * A1, K), best, reduction="none") * has).sum() / n
+    return wta, ce

@@ -329,7 +329,8 @@ class _Run:
         for g in self.opt.param_groups:
             g["lr"] = lr
         b = load_batch(self.data.sources[si], idx, self.cfg, train=True, rng=rng).to(self.device)
-        loss, parts = compute_loss(self.net(b), b, t)
+        out = self.net(b, every_agent=True) if t.every_agent_loss > 0 else self.net(b)
+        loss, parts = compute_loss(out, b, t)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         gnorm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), t.grad_clip)
