@@ -10,8 +10,8 @@ alternating A B A B; ratios are taken pair by pair and their median reported, be
 parse plus a pyarrow write of the same rows (``bench/floors.py parse-write``), and NBA against its parse.
 
 ``--workers-only`` with ``--json`` appends one run to the JSON's ``runs`` (each run: its pairs, the 1-minute load
-average before each command, the medians, min and max, the date and ``--note``), so several separate runs of the
-same command stay side by side. ``--wait-load L`` waits, before the run, until the 1-minute load average is below
+average before each command and the CPU seconds the rest of the machine used during it, the medians, min and max,
+the date and ``--note``), so several separate runs of the same command stay side by side. ``--wait-load L`` waits, before the run, until the 1-minute load average is below
 L (polled every 20 s, at most 15 minutes; the wait is recorded).
 """
 
@@ -183,6 +183,16 @@ def load1() -> float:
     return os.getloadavg()[0]
 
 
+def busy_cpu_s() -> float | None:
+    """CPU seconds the whole machine has been busy (all cores, from /proc/stat); None where there is none."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+    except OSError:
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq, steal = (int(v) for v in fields[:8])
+    return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
+
+
 def wait_for_load(limit: float, poll_s: float = 20, most_s: float = 900) -> dict:
     """Wait until the 1-minute load average is below ``limit`` (polled every ``poll_s``, at most ``most_s``)."""
     t0 = time.monotonic()
@@ -210,12 +220,18 @@ def bench_workers(names: list[str], repeats: int) -> dict:
             for cmd, acc in ((two, ra), (one, rb)):
                 shutil.rmtree(out, ignore_errors=True)
                 loads.append(load1())
-                acc.append(measure(cmd))
+                busy = busy_cpu_s()
+                got = measure(cmd)
+                if busy is not None:  # what else ran meanwhile: other jobs, and bench/_run.py itself (about 0.05 s)
+                    got["others_cpu_s"] = busy_cpu_s() - busy - got["cpu_s"]
+                acc.append(got)
         shutil.rmtree(out, ignore_errors=True)
         for i, (a, b) in enumerate(zip(ra, rb)):
             pairs.append({"workers2_wall_s": a["wall_s"], "workers1_wall_s": b["wall_s"],
                           "workers2_cpu_s": a["cpu_s"], "workers1_cpu_s": b["cpu_s"],
-                          "load_before": [loads[2 * i], loads[2 * i + 1]], "speedup": b["wall_s"] / a["wall_s"]})
+                          "load_before": [loads[2 * i], loads[2 * i + 1]],
+                          "others_cpu_s": [a.get("others_cpu_s"), b.get("others_cpu_s")],
+                          "speedup": b["wall_s"] / a["wall_s"]})
         speedups = [p["speedup"] for p in pairs]
         res[name] = {
             "a_wall_s": statistics.median(x["wall_s"] for x in ra), "b_wall_s": statistics.median(y["wall_s"] for y in rb),
@@ -223,7 +239,9 @@ def bench_workers(names: list[str], repeats: int) -> dict:
             "ratio": statistics.median(x["wall_s"] / y["wall_s"] for x, y in zip(ra, rb)),
             "cpu_ratio": statistics.median(x["cpu_s"] / y["cpu_s"] for x, y in zip(ra, rb)), "repeats": repeats,
             "speedup_median": statistics.median(speedups), "speedup_min": min(speedups),
-            "speedup_max": max(speedups), "load_max": max(loads), "pairs": pairs}
+            "speedup_max": max(speedups), "load_max": max(loads),
+            "others_cpu_s_max": max((c for p in pairs for c in p["others_cpu_s"] if c is not None), default=None),
+            "pairs": pairs}
     return res
 
 
@@ -329,7 +347,8 @@ def report(r: dict) -> str:
                      f"(ratio {w['ratio']:.2f}, speed-up {1 / w['ratio']:.2f}x).")
         if "speedup_median" in w:
             lines.append(f"  pairs: speed-up median {w['speedup_median']:.2f}x, min {w['speedup_min']:.2f}x, max "
-                         f"{w['speedup_max']:.2f}x; load before each command at most {w['load_max']:.2f}.")
+                         f"{w['speedup_max']:.2f}x; load before each command at most {w['load_max']:.2f}; other "
+                         f"CPU during a command at most {w['others_cpu_s_max'] or 0:.2f} s.")
     if "windows" in r:
         lines += ["", "| windows | count | windows/s (one core) |", "|---|---|---|"]
         lines += [f"| {k} | {v['windows']:,} | {v['windows_per_s']:,.0f} |" for k, v in r["windows"].items()]
