@@ -89,6 +89,8 @@ def compare(a: list[dict], b: list[dict]) -> dict:
     idx = np.concatenate([np.arange(k) + 10**6 * r["seed"] for r, k in zip(a, n)])
     out = paired_collisions(oa == "c", ob == "c", idx)
     out["episodes_per_seed"] = n
+    ds = (oa == "s").astype(float) - (ob == "s").astype(float)
+    out.update({"success_rate_diff": float(ds.mean()), "success_rate_diff_95ci": list(cluster_bootstrap(ds, idx))})
     ta = np.concatenate([np.asarray(r["times"][:k], float) for r, k in zip(a, n)])
     tb = np.concatenate([np.asarray(r["times"][:k], float) for r, k in zip(b, n)])
     both = (oa == "s") & (ob == "s")
@@ -151,8 +153,9 @@ def print_table(summary: dict) -> None:
                       f"{r['predictor_ms_mean']:.1f} |")
         pairs = [(k, v) for k, v in groups.items() if " vs " in k]
         if pairs:
-            print("\n| pair | collisions: only A / only B / both | difference (pp) | McNemar p | time difference |")
-            print("| --- | --- | --- | --- | --- |")
+            print("\n| pair | collisions: only A / only B / both | difference (pp) | McNemar p | success (pp) | "
+                  "time difference |")
+            print("| --- | --- | --- | --- | --- | --- |")
             for key, parts in pairs:
                 for part, c in parts.items():
                     lo, hi = c["collision_rate_diff_95ci"]
@@ -160,7 +163,8 @@ def print_table(summary: dict) -> None:
                          if "time_diff" in c else "-")
                     print(f"| {key} ({part}) | {c['collision_only_this']} / {c['collision_only_baseline']} / "
                           f"{c['collision_both']} | {100 * c['collision_rate_diff']:+.1f} [{100 * lo:+.1f}, "
-                          f"{100 * hi:+.1f}] | {c['collision_mcnemar_p']:.3g} | {t} |")
+                          f"{100 * hi:+.1f}] | {c['collision_mcnemar_p']:.3g} | {100 * c['success_rate_diff']:+.1f} "
+                          f"[{100 * c['success_rate_diff_95ci'][0]:+.1f}, {100 * c['success_rate_diff_95ci'][1]:+.1f}] | {t} |")
 
 
 def main() -> None:
