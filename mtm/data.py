@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -52,7 +52,7 @@ class Batch:
     origin: Tensor  # (B, 2) world position of the new origin
     angle: Tensor  # (B,) rotation applied about z (radians)
     pose_ref: Tensor  # (B, J, 3) world pose the ego's displacement is counted from (NaN if none)
-    meta: dict[str, Any] = field(default_factory=dict)  # dataset, split, setting, sequence, ego, start_frame
+    meta: dict[str, Any] = field(default_factory=dict)  # dataset, split, setting, sequence, ego, start_frame, agent_ids
     y_agents: Tensor | None = None  # (B, A, Tp, 2) every agent's future (train.every_agent_loss > 0), else None
     y_agents_valid: Tensor | None = None  # (B, A, Tp)
 
@@ -60,14 +60,16 @@ class Batch:
     def size(self) -> int:
         return int(self.agent_mask.shape[0])
 
+    def map(self, fn: Callable[[Tensor], Tensor]) -> Batch:
+        """The batch with ``fn`` applied to every tensor, those of ``x`` and ``valid`` too; the rest as it is."""
+        def apply(v: Any) -> Any:
+            if isinstance(v, Tensor):
+                return fn(v)
+            return {k: apply(t) for k, t in v.items()} if isinstance(v, dict) and v is not self.meta else v
+        return dataclasses.replace(self, **{f.name: apply(getattr(self, f.name)) for f in dataclasses.fields(self)})
+
     def to(self, device: torch.device | str) -> Batch:
-        mv = lambda t: t.to(device, non_blocking=True)  # noqa: E731
-        return Batch(self.fps, self.obs_frames, self.pred_frames, self.pose_obs_frames, self.pose_pred_frames,
-                     mv(self.agent_mask), {k: mv(v) for k, v in self.x.items()}, {k: mv(v) for k, v in self.valid.items()},
-                     mv(self.y_traj), mv(self.y_traj_valid), mv(self.y_pose), mv(self.y_pose_valid), mv(self.origin),
-                     mv(self.angle), mv(self.pose_ref), self.meta,
-                     None if self.y_agents is None else mv(self.y_agents),
-                     None if self.y_agents_valid is None else mv(self.y_agents_valid))
+        return self.map(lambda t: t.to(device, non_blocking=True))
 
 
 def _take(a: np.ndarray, sel: np.ndarray) -> np.ndarray:
@@ -157,6 +159,8 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
     traj_raw = raw["traj"] if "traj" in raw else np.full(agent_mask.shape + (To + Tp, 2), np.nan, np.float32)
     traj_ok = ok.get("traj", np.zeros(agent_mask.shape + (To + Tp,), bool))
     sel = nearest_neighbours(traj_raw, traj_ok, agent_mask, To, t.neighbours)
+    ids = getattr(wb, "agent_ids", None)  # the reader's id in each kept slot, -1 for padding (every-agent passes)
+    kept_ids = None if ids is None else np.where(sel >= 0, np.take_along_axis(np.asarray(ids), np.maximum(sel, 0), 1), -1)
     raw = {m: _take(v, sel) for m, v in raw.items()}
     ok = {m: _take(v, sel) for m, v in ok.items()}
     amask = sel >= 0
@@ -180,6 +184,7 @@ def prepare(wb: Any, cfg: Config, *, train: bool = False, rng: np.random.Generat
     norm = {m: norm[m] for m in wanted if m in norm}  # the order the modalities were asked in
 
     meta = {k: getattr(wb, k, None) for k in ("dataset", "split", "setting", "sequence", "ego", "start_frame")}
+    meta["agent_ids"] = kept_ids
     return _batch(norm, ok, amask, origin, angle, pose_ref, cfg, fps, To, Tp, meta)
 
 
@@ -418,27 +423,7 @@ def load_batch(src: Source, idx: np.ndarray, cfg: Config, *, train: bool, rng: n
                modalities: Sequence[str] | None = None) -> Batch:
     mods = tuple(modalities or cfg.model.modalities)
     wb = src.windows.batch(np.asarray(idx), modalities=mods, neighbours=cfg.train.neighbours)
-    b = prepare(wb, cfg, train=train, rng=rng, modalities=mods)
-    if not train:
-        b.meta["agent_ids"] = kept_agent_ids(wb, cfg, mods)
-    return b
-
-
-def kept_agent_ids(wb: Any, cfg: Config, modalities: Sequence[str] | None = None) -> np.ndarray | None:
-    """(W, A') the reader's agent id in each agent slot :func:`prepare` keeps (slot 0 the ego), -1 for padding;
-    None when the batch names no agent ids. The same choice as prepare's (:func:`nearest_neighbours`)."""
-    ids = getattr(wb, "agent_ids", None)
-    if ids is None:
-        return None
-    amask = np.asarray(wb.agent_mask, bool)
-    To, Tp = int(wb.obs_frames), int(wb.pred_frames)
-    if "traj" in wb.data and "traj" in (modalities or cfg.model.modalities):
-        traj = np.asarray(wb.data["traj"], dtype=np.float32)
-        ok = np.asarray(wb.present["traj"], bool) & np.isfinite(traj).all(-1)
-    else:
-        traj, ok = np.full(amask.shape + (To + Tp, 2), np.nan, np.float32), np.zeros(amask.shape + (To + Tp,), bool)
-    sel = nearest_neighbours(traj, ok, amask, To, cfg.train.neighbours)
-    return np.where(sel >= 0, np.take_along_axis(np.asarray(ids), np.maximum(sel, 0), 1), -1)
+    return prepare(wb, cfg, train=train, rng=rng, modalities=mods)
 
 
 def batches(src: Source, cfg: Config, batch_size: int, max_batches: int = 0,

@@ -21,7 +21,7 @@ from unihumotion.reader import WindowBatch
 
 from ..checkpoint import load_checkpoint
 from ..config import Config
-from ..data import OBS_MODALITIES, kept_agent_ids, prepare
+from ..data import OBS_MODALITIES, prepare
 from ..model import MultiTransmotion
 from .every_agent import every_agent_capable, every_agent_outputs, reframe
 from .loading import model_from_checkpoint
@@ -139,7 +139,6 @@ class Predictor:
     def _run(self, wb: Any, single: bool, every_agent: bool = False) -> Prediction:
         try:
             b = prepare(wb, self.cfg, train=False)
-            b.meta["agent_ids"] = kept_agent_ids(wb, self.cfg)
             if every_agent and not single:
                 o = every_agent_outputs(self.model, b.to(self.device))[0]
             else:

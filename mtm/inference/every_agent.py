@@ -7,6 +7,7 @@ the others get trajectories only (the model queries pose for the ego alone)."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -51,10 +52,7 @@ def select(b: Batch, rows: np.ndarray) -> Batch:
     r = torch.as_tensor(rows, dtype=torch.long)
     take = lambda t: t[r.to(t.device)]  # noqa: E731
     meta = {k: (np.asarray(v)[rows] if isinstance(v, (np.ndarray, list)) else v) for k, v in b.meta.items()}
-    return Batch(b.fps, b.obs_frames, b.pred_frames, b.pose_obs_frames, b.pose_pred_frames, take(b.agent_mask),
-                 {k: take(v) for k, v in b.x.items()}, {k: take(v) for k, v in b.valid.items()}, take(b.y_traj),
-                 take(b.y_traj_valid), take(b.y_pose), take(b.y_pose_valid), take(b.origin), take(b.angle),
-                 take(b.pose_ref), meta)
+    return dataclasses.replace(b.map(take), meta=meta)
 
 
 def reframe(traj: Tensor, src_origin: Tensor, src_angle: Tensor, dst_origin: Tensor, dst_angle: Tensor) -> Tensor:

@@ -26,12 +26,7 @@ def mpjpe(pose: Tensor, y: Tensor, ok: Tensor) -> Tensor:
 
 def compute_loss(out: dict[str, Tensor], b: Batch, w: TrainConfig) -> tuple[Tensor, dict[str, float]]:
     """Total loss and its parts. Samples without any valid future frame do not count."""
-    ade = mode_ade(out["traj"], b.y_traj, b.y_traj_valid)  # (B, K)
-    has = b.y_traj_valid.any(1)
-    best = ade.argmin(1)
-    n = has.sum().clamp(min=1)
-    wta = (ade.gather(1, best[:, None])[:, 0] * has).sum() / n
-    ce = (F.cross_entropy(out["scores"], best, reduction="none") * has).sum() / n
+    wta, ce = winner_takes_all(out["traj"], out["scores"], b.y_traj, b.y_traj_valid)
     total = w.w_traj * wta + w.w_score * ce
     parts = {"wta": float(wta.detach()), "ce": float(ce.detach())}
     ok = (b.y_pose_valid & out["pose_valid"]) if "pose" in out else None
@@ -47,16 +42,24 @@ def compute_loss(out: dict[str, Tensor], b: Batch, w: TrainConfig) -> tuple[Tens
     return total, parts
 
 
+def winner_takes_all(traj: Tensor, scores: Tensor, y: Tensor, ok: Tensor,
+                     counted: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """The best mode's ADE and the cross-entropy of the scores against it, averaged over the samples with a valid
+    future frame (and ``counted``). traj (N,Tp,K,2), scores (N,K), y (N,Tp,2), ok (N,Tp)."""
+    ade = mode_ade(traj, y, ok)  # (N, K)
+    has = ok.any(1) if counted is None else ok.any(1) & counted
+    best = ade.argmin(1)
+    n = has.sum().clamp(min=1)
+    wta = (ade.gather(1, best[:, None])[:, 0] * has).sum() / n
+    ce = (F.cross_entropy(scores, best, reduction="none") * has).sum() / n
+    return wta, ce
+
+
 def agents_loss(out: dict[str, Tensor], b: Batch) -> tuple[Tensor, Tensor]:
     """The WTA and score losses of every agent but the ego (``out["agents_traj"]``, the every-agent pass), over
     the agents with a query and a valid future frame."""
     traj = out["agents_traj"][:, 1:]  # (B, A-1, Tp, K, 2)
     B, A1, Tp, K, _ = traj.shape
-    y, ok = b.y_agents[:, 1:].reshape(B * A1, Tp, 2), b.y_agents_valid[:, 1:].reshape(B * A1, Tp)
-    ade = mode_ade(traj.reshape(B * A1, Tp, K, 2), y, ok)  # (B (A-1), K)
-    has = ok.any(1) & out["agents_valid"][:, 1:].reshape(-1)
-    best = ade.argmin(1)
-    n = has.sum().clamp(min=1)
-    wta = (ade.gather(1, best[:, None])[:, 0] * has).sum() / n
-    ce = (F.cross_entropy(out["agents_scores"][:, 1:].reshape(B * A1, K), best, reduction="none") * has).sum() / n
-    return wta, ce
+    return winner_takes_all(traj.reshape(B * A1, Tp, K, 2), out["agents_scores"][:, 1:].reshape(B * A1, K),
+                            b.y_agents[:, 1:].reshape(B * A1, Tp, 2), b.y_agents_valid[:, 1:].reshape(B * A1, Tp),
+                            out["agents_valid"][:, 1:].reshape(-1))
