@@ -82,8 +82,8 @@ def test_every_recipe_runs_quick_keeps_finished_runs_and_reports(quick_data: Pat
     assert "trajnetpp/train/trajnetpp scenes (3)" in outputs["few-shot"]
     assert all(r["checkpoint"].endswith("/best.pt") and r["checkpoint_step"] is not None
                for r in few if r["variant"] != "cv")
-    # few-shot starts from the shipped weights (under --quick, its [pretrain.dynamic] table trained for two steps);
-    # pretrained-vs-specific from a pre-training of its own: each trained once and reused by all its runs
+    # few-shot and pretrained-vs-specific start from the shipped weights (under --quick, their [pretrain.dynamic]
+    # table trained for two steps): each trained once and reused by all its runs
     pvs = [json.loads(p.read_text()) for p in out.glob("pretrained-vs-specific.*.pretrained.*/result.json")]
     assert pvs
     for runs in (few, pvs):
@@ -201,10 +201,21 @@ def test_budgets_scale_with_minutes_and_the_suite_fits_two_hours() -> None:
     shipped = [u for u in few.units if u.weights]  # few-shot starts from the shipped weights: nothing pre-trained
     assert [(u.label, u.share, u.minutes) for u in shipped] == [("weights-pretrained", 0.0, 0.0)]
     assert shipped[0].spec["sha256"] == sha256_file(checkpoint_path("pretrained"))
-    # pretrained-vs-specific keeps a pre-training of its own: its specific arm trains for the same total minutes
-    assert len([u for u in plans["pretrained-vs-specific"].units if u.label == "pretrain-dynamic"]) == 1
+    # pretrained-vs-specific and masking's dynamic arm start from the shipped weights too; every arm compared with
+    # another trains the same steps with no time cap, the pre-trainings of masking's other arms the shipped piece's
+    for name in ("pretrained-vs-specific", "masking"):
+        units = plans[name].units
+        assert [u.label for u in units if u.weights] == ["weights-pretrained"]
+        assert not any(u.label == "pretrain-dynamic" for u in units)
+        for task in ("trajnetpp", "h36m"):
+            tuned = {(u.max_steps, u.minutes) for u in units if u.datasets == [task]}
+            assert len(tuned) == 1 and tuned.pop()[1] == 0.0, (name, task)
+    own = [u for u in plans["masking"].units if u.label.startswith("pretrain-")]
+    assert sorted(u.label for u in own) == ["pretrain-fixed", "pretrain-modality", "pretrain-none"]
+    assert {(u.max_steps, u.minutes, u.cfg.train.lr_drop_fraction) for u in own} == {(731, 0.0, 1.0)}
+    assert [u.cfg.mask.enabled for u in own if u.label == "pretrain-none"] == [False]
     distinct = {u.key: u.share for p in plans.values() for u in p.units}
-    assert sum(distinct.values()) <= 105  # training minutes of the whole suite; about 15 more for data and evaluation
+    assert sum(distinct.values()) <= 360  # training minutes of the whole suite, on one thread (docs/results.md)
     h36m = plans["h36m"]
     assert len(h36m.units) == 1 and h36m.units[0].minutes == 30.0  # two tasks (256 windows, all) share one training
     scaled = plan(load_recipe("few-shot"), minutes=few.minutes / 2)

@@ -2,8 +2,10 @@
 everything that decides it, with the budget shared out.
 
 Budget: the default budget is the sum of the pre-trainings' minutes and of every run's minutes; ``--minutes M``
-scales all of them by M / default, ``--minutes 0`` is full scale (no time cap: the configs' epochs and the
-pre-trainings' ``steps``, and no ``capped`` overrides). ``--quick`` trains every unit for two steps with a tiny
+scales all of them by M / default, ``--minutes 0`` is full scale (no time cap: the configs' epochs, and no
+``capped`` overrides). A ``steps`` budget (a pre-training's, a task's or a variant's) trains exactly that many
+optimiser steps, scaled by M / default like the minutes, with no time cap: its minutes only weigh it in the
+budget. ``--quick`` trains every unit for two steps with a tiny
 model on synthetic data, to prove the recipe end to end.
 """
 
@@ -130,8 +132,11 @@ def _config(base: str, overlays: Sequence[tuple[str, dict[str, Any]]], where: st
     except ConfigError as e:
         raise ConfigError(f"{where}: config {base!r}: {e}") from None
     d = cfg.to_dict()
-    if datasets is not None:
-        d["train"]["datasets"], d["train"]["setting"] = list(datasets), setting
+    if datasets is not None:  # the unit's datasets, each keeping its weight in the base config (others 1)
+        t = d["train"]
+        weight = dict(zip(t["datasets"], t["weights"], strict=True)) if t["weights"] else {}
+        t["datasets"], t["setting"] = list(datasets), setting
+        t["weights"] = [weight.get(name, 1.0) for name in datasets] if weight else []
     for label, over in overlays:
         for key, value in over.items():
             table, _, name = key.partition(".")
@@ -226,8 +231,10 @@ class _Builder:
                 return self.pre_units[name]
             cfg = _config(p.config, self.overlays((label, p.set, p.capped)), self.where, p.datasets, p.setting)
             cfg.train.seed = p.seed
+            mins = p.minutes * self.scale
+            steps = max(1, round(p.steps * self.scale)) if p.steps and self.scale else 0
             self.pre_units[name] = self.unit(f"pretrain-{name}", "mtm", cfg, p.datasets, p.setting, None,
-                                             p.minutes * self.scale, p.steps if self.scale == 0 else 0)
+                                             0.0 if steps else mins, steps, mins)
         return self.pre_units[name]
 
     def shipped_unit(self, name: str) -> Unit:

@@ -6,8 +6,9 @@ A recipe is a TOML file (the shipped ones are ``mtm/experiments/NAME.toml``) wit
     ``description``, ``data`` (what OUT must hold, printed before the runs) and ``seeds`` (how many, 0..S-1).
 ``[pretrain.NAME]``
     a pre-training: ``config`` (a shipped config name or a path), ``datasets``, ``setting`` (empty: every setting),
-    ``minutes`` (its training time at the recipe's default budget), ``steps`` (its step cap at full scale, 0: the
-    config's epochs), ``seed``, and config overrides ``set`` (always) and ``capped`` (only when time-capped). With
+    ``minutes`` (its training time at the recipe's default budget), ``steps`` (its optimiser steps at the default
+    budget, as a run's: then exactly that many, its minutes only its share of ``--minutes``; 0: the minutes cap
+    it), ``seed``, and config overrides ``set`` (always) and ``capped`` (only when time-capped). With
     ``weights`` (a name of shipped weights, ``mtm list-weights``) nothing is trained: the runs start from those
     weights (``config`` and ``datasets`` then say how they were made, and ``--quick`` trains that for two steps).
 ``[task.NAME]``
