@@ -214,6 +214,10 @@ def test_budgets_scale_with_minutes_and_the_suite_fits_two_hours() -> None:
     assert sorted(u.label for u in own) == ["pretrain-fixed", "pretrain-modality", "pretrain-none"]
     assert {(u.max_steps, u.minutes, u.cfg.train.lr_drop_fraction) for u in own} == {(731, 0.0, 1.0)}
     assert [u.cfg.mask.enabled for u in own if u.label == "pretrain-none"] == [False]
+    # a unit's datasets keep their weights in its base config (others 1): the shipped mix, or one dataset alone
+    shipped_mix = load_config("pretrain").train
+    assert all((u.cfg.train.datasets, u.cfg.train.weights) == (shipped_mix.datasets, shipped_mix.weights) for u in own)
+    assert {tuple(u.cfg.train.weights) for u in plans["pretrained-vs-specific"].units if not u.weights} == {(1.0,)}
     distinct = {u.key: u.share for p in plans.values() for u in p.units}
     assert sum(distinct.values()) <= 360  # training minutes of the whole suite, on one thread (docs/results.md)
     h36m = plans["h36m"]
