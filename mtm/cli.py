@@ -173,12 +173,15 @@ def main() -> None:
 @click.option("--holdout", default=None, type=click.FloatRange(0, 1, max_open=True),
               help="fraction of the training windows kept out as the val set: best.pt is the best on them, the "
                    "starting weights included (fine-tuning on few scenes; default: the config's train.holdout)")
+@click.option("--lr", default=None, type=click.FloatRange(min=0, min_open=True),
+              help="learning rate (default: the config's train.lr; fine-tuning the shipped weights: 1e-4, as the "
+                   "few-shot recipe, docs/results.md)")
 @progress_option
 @json_option
 @quiet_option
 @_verify
 def train_cmd(data, config, init, setting, history, future, fps, datasets, max_steps, max_minutes, out, resume,
-              piece_minutes, holdout, progress, as_json, quiet, verify) -> None:
+              piece_minutes, holdout, lr, progress, as_json, quiet, verify) -> None:
     """Pre-train or fine-tune (same command; --init loads pre-trained weights)."""
     from .config import load_config
     from .model.sizing import check_fits_memory
@@ -188,6 +191,8 @@ def train_cmd(data, config, init, setting, history, future, fps, datasets, max_s
     check_fits_memory(cfg, str(config or "the default config"))  # refused with its estimate, before any data is read
     if holdout is not None:
         cfg.train.holdout = holdout
+    if lr is not None:
+        cfg.train.lr = lr
     if (history, future, fps) != (None, None, None):  # the setting h{history}_f{future}_{fps}fps, made when loading
         from unihumotion.loadtime import setting_name
 

@@ -119,14 +119,15 @@ def test_holdout_validates_on_held_out_windows_from_the_start(trajnet_out: Path,
     # a fine-tuning that only makes things worse (lr 1e4) keeps its starting weights as best.pt
     toml = tmp_path / "wild.toml"
     tiny = (resources.files("mtm") / "configs" / "tiny.toml").read_text()  # where load_config finds it
-    toml.write_text(tiny.replace("lr = 1e-3", "lr = 1e4\nsubset = 40"))  # the same model as the first run
+    toml.write_text(tiny.replace("lr = 1e-3", "lr = 1e-3\nsubset = 40"))  # the same model as the first run
     r = CliRunner().invoke(main, ["train", "--data", str(trajnet_out), "--config", str(toml), "--max-steps", "4",
-                                  "--init", str(tmp_path / "run" / "last.pt"), "--holdout", "0.25",
+                                  "--init", str(tmp_path / "run" / "last.pt"), "--holdout", "0.25", "--lr", "1e4",
                                   "--out", str(tmp_path / "ft"), "--no-progress"])
     assert r.exit_code == 0, r.output
     start, kept = load_checkpoint(tmp_path / "run" / "last.pt"), load_checkpoint(tmp_path / "ft" / "best.pt")
     assert kept["step"] == 0 and all(torch.equal(start["model"][k], kept["model"][k]) for k in start["model"])
     assert load_checkpoint(tmp_path / "ft" / "last.pt")["step"] == 4
+    assert load_checkpoint(tmp_path / "ft" / "last.pt")["config"]["train"]["lr"] == 1e4  # --lr over the config's
     cfg.train.holdout = 0.01  # 40 x 0.01 rounds to no window
     with pytest.raises(ConfigError, match="train.holdout = 0.01 of 40 training windows leaves none to validate on"):
         train(trajnet_out, cfg, tmp_path / "run2", max_steps=1, progress=False, log=lambda *_: None)
