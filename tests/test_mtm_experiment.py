@@ -218,6 +218,9 @@ def test_budgets_scale_with_minutes_and_the_suite_fits_two_hours() -> None:
     shipped_mix = load_config("pretrain").train
     assert all((u.cfg.train.datasets, u.cfg.train.weights) == (shipped_mix.datasets, shipped_mix.weights) for u in own)
     assert {tuple(u.cfg.train.weights) for u in plans["pretrained-vs-specific"].units if not u.weights} == {(1.0,)}
+    # masking's dynamic arm on Trajnet++ is few-shot's pre-trained arm at N = 250: the same 3 trainings
+    shared = {u.key for u in plans["masking"].units} & {u.key for u in few.units}
+    assert sorted(u.label for u in few.units if u.key in shared) == ["mtm-trajnetpp"] * 3 + ["weights-pretrained"]
     distinct = {u.key: u.share for p in plans.values() for u in p.units}
     assert sum(distinct.values()) <= 360  # training minutes of the whole suite, on one thread (docs/results.md)
     h36m = plans["h36m"]
