@@ -219,6 +219,14 @@ class _Builder:
                  mins if share is None else share)
         return self.units.setdefault(u.key, u)
 
+    def budget(self, minutes: float, steps: int) -> tuple[float, int, float]:
+        """(time cap, step budget, share of the budget) of a training with these default minutes and steps: a
+        step budget trains exactly that many steps (scaled like the minutes), with no time cap, however loaded the
+        machine; its minutes then only weigh it in the budget."""
+        share = minutes * self.scale
+        n = max(1, round(steps * self.scale)) if steps and self.scale else 0
+        return (0.0 if n else share), n, share
+
     def pretrain(self, name: str) -> Unit:
         if name not in self.pre_units:
             p, label = self.r.pretrain[name], f"pretrain.{name}"
@@ -231,10 +239,8 @@ class _Builder:
                 return self.pre_units[name]
             cfg = _config(p.config, self.overlays((label, p.set, p.capped)), self.where, p.datasets, p.setting)
             cfg.train.seed = p.seed
-            mins = p.minutes * self.scale
-            steps = max(1, round(p.steps * self.scale)) if p.steps and self.scale else 0
             self.pre_units[name] = self.unit(f"pretrain-{name}", "mtm", cfg, p.datasets, p.setting, None,
-                                             0.0 if steps else mins, steps, mins)
+                                             *self.budget(p.minutes, p.steps))
         return self.pre_units[name]
 
     def shipped_unit(self, name: str) -> Unit:
@@ -265,13 +271,9 @@ class _Builder:
                 tc.seed, tc.subset, tc.subset_seed, tc.subset_scenes = s, n or 0, s, t.scenes
                 if v.model == "lstm":  # trajectory only, one deterministic output
                     cfg.model.modalities, cfg.model.predict_pose, cfg.model.k_modes = ["traj"], False, 1
-                mins = share = (v.minutes or t.minutes) * self.scale
-                budget = v.steps or t.steps
-                steps = max(1, round(budget * self.scale)) if budget and self.scale else 0
-                if steps:  # a step budget: the same steps however loaded the machine, no time cap
-                    mins = 0.0
                 u = self.unit(f"{v.model}-{t.dataset}", v.model, cfg, [t.dataset], t.setting,
-                              self.pretrain(v.init) if v.init else None, mins, steps, share)
+                              self.pretrain(v.init) if v.init else None,
+                              *self.budget(v.minutes or t.minutes, v.steps or t.steps))
                 todo.append((n, s, u, cfg))
         return todo
 
