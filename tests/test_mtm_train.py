@@ -133,6 +133,25 @@ def test_holdout_validates_on_held_out_windows_from_the_start(trajnet_out: Path,
         train(trajnet_out, cfg, tmp_path / "run2", max_steps=1, progress=False, log=lambda *_: None)
 
 
+def test_val_metric_keeps_best_pt_by_the_scored_mode_or_the_best_of_k(trajnet_out: Path, tmp_path: Path) -> None:
+    rows = {}
+    for metric in ("ade", "min_ade"):
+        cfg = _cfg()  # tiny: K = 6 modes, so the best-scored mode and the best of 6 differ
+        cfg.train.subset, cfg.train.holdout, cfg.train.batch_size, cfg.train.val_metric = 40, 0.25, 8, metric
+        train(trajnet_out, cfg, tmp_path / metric, max_steps=8, progress=False, log=lambda *_: None)
+        log = [json.loads(x) for x in (tmp_path / metric / "metrics.jsonl").read_text().splitlines()]
+        rows[metric] = [r for r in log if "val_score" in r]
+        for r in rows[metric]:
+            assert r["val_score"] == pytest.approx(r["results"][0][metric])
+        assert load_checkpoint(tmp_path / metric / "best.pt")["best_val"] == min(r["val_score"] for r in rows[metric])
+    # the same training (the metric only chooses best.pt): the scored mode is never better than the best of 6
+    assert [r["step"] for r in rows["ade"]] == [r["step"] for r in rows["min_ade"]]
+    assert all(a["val_score"] > m["val_score"] for a, m in zip(rows["ade"], rows["min_ade"]))
+    cfg.train.val_metric = "fde"
+    with pytest.raises(ConfigError, match="train.val_metric must be one of min_ade, ade"):
+        cfg.validate()
+
+
 def test_cli_train_then_eval(trajnet_out: Path, tmp_path: Path) -> None:
     run, data = tmp_path / "cli", str(trajnet_out)
     r = CliRunner().invoke(main, ["train", "--data", data, "--config", "tiny", "--max-steps", "6", "--out", str(run),

@@ -389,7 +389,7 @@ class _Run:
                 self.cut_short = [f"{sum(r.get('samples') or 0 for r in res)} of {every} windows"]
             else:
                 self.cut_short, self.val_seconds = [], time.time() - t_val
-            score = val_score(res)
+            score = val_score(res, t.val_metric)
             self.logline({"step": self.step, "epoch": self.epoch, "split": t.val_split, "val_score": score,
                           **({"cut_short": True} if cut else {}),
                           "results": [{k: r.get(k) for k in ("dataset", "setting", "samples", "ade", "fde", "min_ade",
