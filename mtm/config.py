@@ -31,7 +31,7 @@ class ConfigError(UnihumotionError):
 
 _TYPE_WORDS = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
 _PLURAL = {int: "integers", float: "numbers", bool: "booleans", str: "strings"}
-INIT_HEADS = ("mode_mean", "random")  # train.init_heads
+INIT_HEADS = ("scored_mode", "mode_mean", "random")  # train.init_heads
 VAL_METRICS = ("min_ade", "ade")  # train.val_metric
 MAX_INT = 2**31 - 1  # sizes, counts and seeds beyond this are typos, not requests
 
