@@ -31,8 +31,7 @@ class ConfigError(UnihumotionError):
 
 _TYPE_WORDS = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
 _PLURAL = {int: "integers", float: "numbers", bool: "booleans", str: "strings"}
-INIT_HEADS = ("scored_mode", "mode_mean", "random")  # train.init_heads
-VAL_METRICS = ("min_ade", "ade")  # train.val_metric
+INIT_HEADS = ("mode_mean", "random")  # train.init_heads
 MAX_INT = 2**31 - 1  # sizes, counts and seeds beyond this are typos, not requests
 
 
@@ -212,9 +211,6 @@ class TrainConfig:
     # trajectory head as the mean of the checkpoint's K modes (the head is linear, so it predicts the mean of the
     # K trajectories) and any other head at random; "random" starts every such head at random
     init_heads: str = "mode_mean"
-    # what keeps best.pt on the val windows (with the MPJPE in m where pose is predicted): "min_ade", the best of
-    # the K modes, or "ade", the best-scored mode, which is what a user of one prediction is scored on
-    val_metric: str = "min_ade"
 
 
 @dataclass(frozen=True)
@@ -384,7 +380,6 @@ def _train_checks(t: TrainConfig, m: ModelConfig) -> list[tuple[bool, str]]:
         (t.subset >= 0 and t.subset_seed >= 0, "train.subset and train.subset_seed must be >= 0"),
         (0.0 <= t.holdout < 1.0, "train.holdout must be in [0, 1)"),
         (t.init_heads in INIT_HEADS, f"train.init_heads must be one of {', '.join(INIT_HEADS)}"),
-        (t.val_metric in VAL_METRICS, f"train.val_metric must be one of {', '.join(VAL_METRICS)}"),
     ]
 
 

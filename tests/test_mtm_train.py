@@ -15,12 +15,12 @@ from click.testing import CliRunner
 
 from mtm.checkpoint import load_checkpoint
 from mtm.cli import main
-from mtm.config import Config, ConfigError, load_config
+from mtm.config import ConfigError, load_config
 from mtm.data import load_batch, open_sources
 from mtm.inference.loading import model_from_checkpoint
 from mtm.model import MultiTransmotion
 from mtm.training import train
-from mtm.training.init import load_init, scored_mode
+from mtm.training.init import load_init
 
 torch.set_num_threads(1)
 
@@ -86,35 +86,6 @@ def test_one_mode_head_starts_as_the_mean_of_the_pretrained_modes(trajnet_out: P
     assert any("traj_head: the mean of the checkpoint's 6 modes" in x for x in lines), lines
 
 
-def test_one_mode_head_starts_as_the_pretrained_mode_its_score_head_picks(trajnet_out: Path, tmp_path: Path) -> None:
-    train(trajnet_out, _cfg(), tmp_path / "pre", max_steps=2, progress=False, log=lambda *_: None)  # K = 6
-    ck = load_checkpoint(tmp_path / "pre" / "last.pt")
-    pre, pre_cfg = model_from_checkpoint(ck)
-    src = open_sources(trajnet_out, "train", setting="trajnetpp")[0]
-    b = load_batch(src, list(range(len(src))), pre_cfg, train=False)
-    with torch.no_grad():
-        out = pre.eval()(b)
-    picks = torch.bincount(out["scores"][b.y_traj_valid.any(1)].argmax(1), minlength=6)
-    mode, share, n = scored_mode(ck, [src])
-    assert (mode, n) == (int(picks.argmax()), int(picks.sum())) and share == pytest.approx(float(picks.max()) / n)
-    cfg1 = Config.from_dict(ck["config"])
-    cfg1.model.k_modes = 1
-    one = MultiTransmotion(cfg1.model).eval()
-    for k in (mode, (mode + 1) % 6):  # the head of mode k predicts exactly the checkpoint's mode k
-        missing, unexpected = load_init(one, ck, heads="scored_mode", mode=k)
-        assert missing == ["score_head.bias", "score_head.weight"] and "traj_head.weight (shape)" not in unexpected
-        with torch.no_grad():
-            assert torch.allclose(one(b)["traj"][:, :, 0], out["traj"][:, :, k], atol=1e-5)
-    with pytest.raises(ConfigError, match="mode 6 of a checkpoint with 6 modes"):
-        load_init(one, ck, heads="scored_mode", mode=6)
-    cfg = _cfg()
-    cfg.model.k_modes, cfg.train.init_heads = 1, "scored_mode"
-    lines: list[str] = []
-    train(trajnet_out, cfg, tmp_path / "ft", init=tmp_path / "pre" / "last.pt", max_steps=1, progress=False,
-          log=lines.append)
-    assert any(f"traj_head: the checkpoint's mode {mode} of 6, its best-scored on" in x for x in lines), lines
-
-
 def test_resume_gives_the_same_weights(trajnet_out: Path, tmp_path: Path) -> None:
     cfg = _cfg()
     cfg.mask.enabled = True  # masks are random: resume must replay them
@@ -160,25 +131,6 @@ def test_holdout_validates_on_held_out_windows_from_the_start(trajnet_out: Path,
     cfg.train.holdout = 0.01  # 40 x 0.01 rounds to no window
     with pytest.raises(ConfigError, match="train.holdout = 0.01 of 40 training windows leaves none to validate on"):
         train(trajnet_out, cfg, tmp_path / "run2", max_steps=1, progress=False, log=lambda *_: None)
-
-
-def test_val_metric_keeps_best_pt_by_the_scored_mode_or_the_best_of_k(trajnet_out: Path, tmp_path: Path) -> None:
-    rows = {}
-    for metric in ("ade", "min_ade"):
-        cfg = _cfg()  # tiny: K = 6 modes, so the best-scored mode and the best of 6 differ
-        cfg.train.subset, cfg.train.holdout, cfg.train.batch_size, cfg.train.val_metric = 40, 0.25, 8, metric
-        train(trajnet_out, cfg, tmp_path / metric, max_steps=8, progress=False, log=lambda *_: None)
-        log = [json.loads(x) for x in (tmp_path / metric / "metrics.jsonl").read_text().splitlines()]
-        rows[metric] = [r for r in log if "val_score" in r]
-        for r in rows[metric]:
-            assert r["val_score"] == pytest.approx(r["results"][0][metric])
-        assert load_checkpoint(tmp_path / metric / "best.pt")["best_val"] == min(r["val_score"] for r in rows[metric])
-    # the same training (the metric only chooses best.pt): the scored mode is never better than the best of 6
-    assert [r["step"] for r in rows["ade"]] == [r["step"] for r in rows["min_ade"]]
-    assert all(a["val_score"] > m["val_score"] for a, m in zip(rows["ade"], rows["min_ade"]))
-    cfg.train.val_metric = "fde"
-    with pytest.raises(ConfigError, match="train.val_metric must be one of min_ade, ade"):
-        cfg.validate()
 
 
 def test_cli_train_then_eval(trajnet_out: Path, tmp_path: Path) -> None:

@@ -261,14 +261,13 @@ def _name_groups(res: dict[str, Any], w: _WindowGroups, windows: str) -> None:
         res.pop("group_mean", None)
 
 
-def val_score(results: Sequence[dict[str, Any]], metric: str = "min_ade") -> float:
-    """One number to keep the best checkpoint by: mean over sources of ``metric`` (minADE, or the best-scored
-    mode's ADE; m) + MPJPE (m) when predicted."""
+def val_score(results: Sequence[dict[str, Any]]) -> float:
+    """One number to keep the best checkpoint by: mean over sources of minADE (m) + MPJPE (m) when predicted."""
     vals = []
     for r in results:
         if not r.get("samples"):
             continue
-        v = r.get(metric) or 0.0
+        v = r.get("min_ade") or 0.0
         if r.get("mpjpe") is not None:
             v += r["mpjpe"] / 1000.0
         vals.append(v)

@@ -32,7 +32,7 @@ from ..model import MultiTransmotion
 from ..model.losses import compute_loss
 from ..model.sizing import check_fits_memory
 from ..outputs import check_writable_folder, writing
-from .init import load_init, scored_mode
+from .init import load_init
 
 RESUME_KEYS = ("optimizer", "step", "epoch", "pos", "best_val", "total_steps", "rng", "datasets", "setting")
 
@@ -96,10 +96,16 @@ def train_one(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str |
     init_ck = load_checkpoint(init) if init is not None and ck is None else None
     rank, world, device = _dist_setup()
     model = _build_model(cfg, device, build, ck, out / "last.pt")
-    train_data = TrainData.open(data, cfg, datasets, setting, verify)
     if init_ck is not None:
-        _init_from(model, init_ck, init, cfg, train_data.sources, log if rank == 0 else lambda *_: None)
-    run = _Run(cfg, model, train_data, out, (rank, world, device), max_steps, ck, datasets, setting)
+        missing, unexpected = load_init(model, init_ck, where=init, heads=cfg.train.init_heads)
+        if rank == 0:
+            pre_k = init_ck["config"]["model"]["k_modes"]  # a traj head of another K that loaded was averaged
+            averaged = hasattr(model, "traj_head") and pre_k != cfg.model.k_modes and "traj_head.weight" not in missing
+            log(f"init from {init}: {len(missing)} missing keys{': ' + ', '.join(missing) if missing else ''}; "
+                f"{len(unexpected)} unexpected keys{': ' + ', '.join(unexpected) if unexpected else ''}"
+                + (f"; traj_head: the mean of the checkpoint's {pre_k} modes" if averaged else ""))
+    run = _Run(cfg, model, TrainData.open(data, cfg, datasets, setting, verify), out, (rank, world, device),
+               max_steps, ck, datasets, setting)
     run.started = started
     if rank == 0:
         run.start(fresh=ck is None, log=log)
@@ -108,24 +114,6 @@ def train_one(data: str | Path, cfg: Config, out_dir: str | Path, *, init: str |
     if not run.loop(max_minutes, stop_after, progress, piece_minutes, deadline=deadline):  # ended early: a simulated kill or a piece
         return {"step": run.step, "total_steps": run.total, "stopped": True}
     return run.finish()
-
-
-def _init_from(model: torch.nn.Module, init_ck: dict[str, Any], init: str | Path, cfg: Config,
-               sources: Sequence[Source], log: Callable[[str], None]) -> None:
-    """Load ``--init`` into ``model`` (:func:`load_init`); a one-mode trajectory head of a K-mode checkpoint starts
-    as ``train.init_heads`` says, and the log line says how."""
-    pre_k, heads = init_ck["config"]["model"]["k_modes"], cfg.train.init_heads
-    one_mode = hasattr(model, "traj_head") and cfg.model.k_modes == 1 and pre_k > 1
-    mode = how = None
-    if one_mode and heads == "scored_mode":
-        mode, share, n = scored_mode(init_ck, sources)
-        how = f"the checkpoint's mode {mode} of {pre_k}, its best-scored on {share:.0%} of {n} training windows"
-    elif one_mode and heads == "mode_mean":
-        how = f"the mean of the checkpoint's {pre_k} modes"
-    missing, unexpected = load_init(model, init_ck, where=init, heads=heads, mode=mode)
-    log(f"init from {init}: {len(missing)} missing keys{': ' + ', '.join(missing) if missing else ''}; "
-        f"{len(unexpected)} unexpected keys{': ' + ', '.join(unexpected) if unexpected else ''}"
-        + (f"; traj_head: {how}" if how and "traj_head.weight" not in missing else ""))
 
 
 def _resume_checkpoint(last_path: Path) -> dict[str, Any]:
@@ -401,7 +389,7 @@ class _Run:
                 self.cut_short = [f"{sum(r.get('samples') or 0 for r in res)} of {every} windows"]
             else:
                 self.cut_short, self.val_seconds = [], time.time() - t_val
-            score = val_score(res, t.val_metric)
+            score = val_score(res)
             self.logline({"step": self.step, "epoch": self.epoch, "split": t.val_split, "val_score": score,
                           **({"cut_short": True} if cut else {}),
                           "results": [{k: r.get(k) for k in ("dataset", "setting", "samples", "ade", "fde", "min_ade",
