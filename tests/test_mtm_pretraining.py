@@ -111,3 +111,30 @@ def test_the_shipped_recipe_checks_its_config() -> None:
     rec = load_pretraining()
     assert rec.weights == "pretrained" and rec.piece_minutes > 0
     assert {s.dataset for s in rec.source} == set(mtm.config.load_config(rec.config).train.datasets)
+
+
+def test_pretraining_arm_configs_change_only_their_keys(tmp_path: Path) -> None:
+    """scripts/pretrain_size.py's arms: the shipped config with the arm's keys replaced where it sets them and
+    added to their table where it does not, and nothing else changed."""
+    import importlib.util
+
+    from mtm.config import load_config
+
+    script = Path(__file__).parents[1] / "scripts" / "pretrain_size.py"
+    spec = importlib.util.spec_from_file_location("pretrain_size", script)
+    arms = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(arms)
+    base = load_config("pretrain").to_dict()
+    for arm, changes in arms.ARMS.items():
+        for seed in (0, 1):
+            path = arms.arm_config(tmp_path, "pretrain", arm, seed)
+            assert path.name == (f"{arm}-s1.toml" if seed else f"{arm}.toml")
+            got = load_config(str(path)).to_dict()
+            want = json.loads(json.dumps(base))
+            for key, value in {**changes, **({"train.seed": 1} if seed else {})}.items():
+                table, name = key.split(".")
+                want[table][name] = value
+            assert got == want, arm
+    crowds = load_config(str(tmp_path / "crowds.toml")).train
+    assert crowds.datasets[-1] == "trajnetpp" and len(crowds.weights) == len(crowds.datasets)
+    assert (crowds.max_steps, crowds.lr_drop_fraction) == (731, 1.0)
