@@ -351,8 +351,9 @@ def _recipe_tables() -> dict:
                            "reference": [{"name": "paper", "source": "somewhere", "values": {"ade": 0.5}}],
                            "claim": [{"text": "a beats cv", "variant": "a", "than": "cv", "metric": "ade"},
                                      {"text": "a beats cv from 20", "variant": "a", "than": "cv", "metric": "ade",
-                                      "n_min": 20}]}},
-            "variant": [{"name": "a"}, {"name": "cv", "model": "cv"}]}
+                                      "n_min": 20},
+                                     {"text": "b beats cv", "variant": "b", "than": "cv", "metric": "ade"}]}},
+            "variant": [{"name": "a"}, {"name": "b"}, {"name": "cv", "model": "cv"}]}
 
 
 def test_claim_values_that_round_alike_get_the_digits_that_tell_them_apart() -> None:
@@ -378,6 +379,7 @@ def test_report_tables_spread_floor_references_and_claims(tmp_path: Path) -> Non
     put("a", 10, 1, 1.2, 2.2)
     put("a", 20, 0, 0.7, 1.4)
     put("a", 20, 1, 0.9, 1.6)
+    put("b", 10, 0, 0.5, 1.0)  # one seed, against a floor without seeds: far ahead, but no spread to judge by
     put("cv", None, None, 0.9, 1.8, model="cv")
     report, png = write_report([runs], tmp_path / "rep")
     md = report.read_text()
@@ -390,6 +392,8 @@ def test_report_tables_spread_floor_references_and_claims(tmp_path: Path) -> Non
            "0.900; N = 20: 0.800 vs 0.900 (inconclusive: within the seeds' spread)." in md
     assert "- a beats cv from 20 (ade, a vs cv): **inconclusive**; N = 20: 0.800 vs 0.900 " \
            "(inconclusive: within the seeds' spread)." in md
+    assert "- b beats cv (ade, b vs cv): **inconclusive**; N = 10: 0.500 vs 0.900 (inconclusive: one seed, no " \
+           "spread)." in md
     assert png.name == "e.t.png" and png.read_bytes()[:8] == PNG
     (runs / "e.t.a.n10.s0" / "result.json").write_text("{not json")
     line = _one_line_error(_invoke("report", runs, "--out", tmp_path / "rep2"))

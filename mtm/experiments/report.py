@@ -164,7 +164,7 @@ def _claims(g: Group) -> list[str]:
         for n in sizes:
             if n is not None and (n < c.n_min or (c.n_max and n > c.n_max)):
                 continue
-            (a, sd_a, _), (b, sd_b, _) = g.value(c.variant, n, c.metric), g.value(c.than, n, c.metric)
+            (a, sd_a, seeds_a), (b, sd_b, _) = g.value(c.variant, n, c.metric), g.value(c.than, n, c.metric)
             if a is None or b is None:
                 continue
             ok = a < b * c.factor if c.factor == 1 else a <= b * c.factor
@@ -176,10 +176,12 @@ def _claims(g: Group) -> list[str]:
             # a difference no larger than the seeds' sample standard deviation decides nothing
             spread = max(sd_a or 0.0, (sd_b or 0.0) * c.factor)
             within = spread > 0 and abs(a - bar) <= spread
-            state = "inconclusive" if within else "holds" if ok else "fails"
+            one_seed = spread == 0 and len(seeds_a) < 2  # no spread to judge the margin by
+            state = "inconclusive" if within or one_seed else "holds" if ok else "fails"
             checks.append((state, f"{where}{a_txt} vs {b_txt}" + (f" x {c.factor:g} = {bar_txt}"
                                                                 if c.factor != 1 else "")
-                           + (" (inconclusive: within the seeds' spread)" if within else "")))
+                           + (" (inconclusive: within the seeds' spread)" if within else
+                              " (inconclusive: one seed, no spread)" if one_seed else "")))
         if not checks:
             lines.append(f"- {c.text}: **not measured** (no results for {c.variant} and {c.than})")
             continue
@@ -189,7 +191,8 @@ def _claims(g: Group) -> list[str]:
 
 
 def _verdict(states: list[str]) -> str:
-    """A claim over its sizes: each holds, fails, or is inconclusive (a margin within the seeds' spread)."""
+    """A claim over its sizes: each holds, fails, or is inconclusive (a margin within the seeds' spread, or one
+    seed of the variant and no spread on either side)."""
     if all(s == "holds" for s in states):
         return "holds"
     if all(s == "fails" for s in states):
