@@ -1,5 +1,5 @@
 """Which of a checkpoint's K trajectory modes its score head picks, and how each mode scores alone, on the
-Trajnet++ scenes of one or more converted OUT folders (every split there), written as one JSON object.
+Trajnet++ scenes of one or more converted OUT folders (their train and test splits), written as one JSON object.
 
     .venv/bin/python scripts/mode_picks.py --checkpoint pretrained --out results/pretrain/mode-picks.json OUT...
 
@@ -16,12 +16,13 @@ from pathlib import Path
 import torch
 
 from mtm.checkpoint import load_checkpoint
+from mtm.config import Config
 from mtm.data import batches, open_sources
 from mtm.inference.loading import model_from_checkpoint
 from mtm.shipped import checkpoint_path
 
 
-def mode_picks(model: torch.nn.Module, cfg, out: Path, split: str, max_windows: int) -> dict:
+def mode_picks(model: torch.nn.Module, cfg: Config, out: Path, split: str, max_windows: int) -> dict:
     src = open_sources(out, split, ["trajnetpp"], "trajnetpp", scenes=True)[0]
     k = cfg.model.k_modes
     ade_sum, picks, scored, n = torch.zeros(k, dtype=torch.float64), torch.zeros(k), 0.0, 0

@@ -31,13 +31,14 @@ import click
 
 from mtm.experiments.pretraining import load_pretraining, run_piece
 
+SHIPPED_PIECE = {"train.max_steps": 731, "train.lr_drop_fraction": 1.0}  # its 731 steps, at a constant lr
 ARMS: dict[str, dict[str, object]] = {
     "small": {"model.d_model": 64, "model.d_ff": 256, "model.cmt_layers": 2},
     "large": {"model.d_model": 128, "model.d_ff": 512, "model.cmt_layers": 4},
-    "mix": {"train.max_steps": 731, "train.lr_drop_fraction": 1.0},  # the shipped piece (seed 0: the same steps)
-    "crowds": {"train.datasets": ["trajnet2018", "eth_ucy", "nba", "jrdb_pose", "h36m", "amass", "trajnetpp"],
-               "train.weights": [3.0, 1.0, 1.0, 1.0, 1.0, 1.0, 2.0], "train.max_steps": 731,
-               "train.lr_drop_fraction": 1.0},
+    "mix": SHIPPED_PIECE,  # seed 0: the shipped piece's steps
+    "crowds": {**SHIPPED_PIECE,
+               "train.datasets": ["trajnet2018", "eth_ucy", "nba", "jrdb_pose", "h36m", "amass", "trajnetpp"],
+               "train.weights": [3.0, 1.0, 1.0, 1.0, 1.0, 1.0, 2.0]},
 }
 
 
