@@ -1,0 +1,115 @@
+"""A Trajnet++ ndjson file made from an ETH (BIWI EWAP) ``obsmat.txt``, the way Trajnet++ makes its scenes.
+
+    python scripts/trajnetpp_scenes.py RAW/ewap_dataset/seq_eth/obsmat.txt OUT/biwi_eth.ndjson
+
+Issue 25 asks for few-shot on a Trajnet++ file the project has never had. ``../shared/data`` holds four Trajnet++
+files and every one of them has chosen something, so this makes a fifth: ETH's ``seq_eth``, the recording behind
+Trajnet++'s own ``biwi_eth`` test file, whose official ndjson is not public. It is *not* the official file:
+
+- tracks: every annotated row, ``x`` = obsmat column 2 and ``y`` = column 4 (metres), frame numbers as they are
+  (one annotation every 6 video frames at 15 fps, 2.5 rows a second), as Trajnet++'s reader keeps them, but on one
+  grid: seq_eth shifts its annotation phase twice (at frames 4163 and 8091), each time across a gap in which no one
+  is annotated, so each later part is moved back onto the first part's grid (by under one step; no track spans a
+  shift, and a track that did would be an error);
+- scenes: one per primary pedestrian and start, 21 consecutive samples (9 observed + 12 predicted) of the primary,
+  starts every 2 samples along each unbroken run of its track (Trajnet++'s chunk stride 2);
+- categories: a scene whose primary ends less than 1 m from where it started is static (type I), and 1 static scene
+  in 10 is kept (Trajnet++'s acceptance 0.1, drawn here with a fixed seed); the others are not categorised
+  (tag 0), since Trajnet++'s linear and interaction tests are not rebuilt here.
+
+Scenes, frame steps and metrics then go through ``unihumotion convert trajnetpp`` like any Trajnet++ file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+OBS, PRED, CHUNK_STRIDE = 9, 12, 2
+STATIC_M, STATIC_ACCEPT = 1.0, 0.1
+FPS = 2.5
+
+
+def read_obsmat(path: Path) -> np.ndarray:
+    """(R, 4) float64 rows of frame, ped, x, y from an obsmat file (``frame ped pos_x pos_z pos_y v_x v_z v_y``)."""
+    rows = np.loadtxt(path, ndmin=2)
+    if rows.shape[1] != 8:
+        raise ValueError(f"{path}: an obsmat row has 8 columns, this file has {rows.shape[1]}")
+    return rows[:, [0, 1, 2, 4]]
+
+
+def frame_step(rows: np.ndarray) -> int:
+    """The annotation step in video frames: the most common gap between a pedestrian's consecutive rows."""
+    gaps = np.concatenate([np.diff(np.sort(rows[rows[:, 1] == p, 0])) for p in np.unique(rows[:, 1])])
+    values, counts = np.unique(gaps.astype(np.int64), return_counts=True)
+    return int(values[np.argmax(counts)])
+
+
+def on_one_grid(rows: np.ndarray, step: int) -> np.ndarray:
+    """Frames moved back onto the grid of the first frame, where each pedestrian's rows share one phase."""
+    phase = (rows[:, 0] - rows[:, 0].min()) % step
+    for ped in np.unique(rows[:, 1]):
+        if len(np.unique(phase[rows[:, 1] == ped])) > 1:
+            raise ValueError(f"pedestrian {int(ped)}'s track changes its annotation phase")
+    out = rows.copy()
+    out[:, 0] -= phase
+    return out
+
+
+def scenes(rows: np.ndarray, step: int, seed: int = 0) -> list[tuple[int, int, int, int]]:
+    """(primary, start frame, end frame, tag) of every scene, ordered by primary then start."""
+    rng, length, out = np.random.default_rng(seed), OBS + PRED, []
+    for ped in np.unique(rows[:, 1]).astype(np.int64):
+        track = rows[rows[:, 1] == ped]
+        track = track[np.argsort(track[:, 0])]
+        breaks = np.flatnonzero(np.diff(track[:, 0]) != step) + 1
+        for run in np.split(track, breaks):
+            for i in range(0, len(run) - length + 1, CHUNK_STRIDE):
+                first, last = run[i], run[i + length - 1]
+                static = float(np.hypot(*(last[2:] - first[2:]))) < STATIC_M
+                if static and rng.random() >= STATIC_ACCEPT:
+                    continue
+                out.append((int(ped), int(first[0]), int(last[0]), 1 if static else 0))
+    return out
+
+
+def write_ndjson(rows: np.ndarray, scene_list: list[tuple[int, int, int, int]], path: Path) -> None:
+    """Scene records first, then every track row by frame, as Trajnet++'s files are laid out."""
+    lines = [json.dumps({"scene": {"id": i, "p": p, "s": s, "e": e, "fps": FPS, "tag": [tag, []]}})
+             for i, (p, s, e, tag) in enumerate(scene_list)]
+    for f, p, x, y in rows[np.lexsort((rows[:, 1], rows[:, 0]))]:
+        lines.append(json.dumps({"track": {"f": int(f), "p": int(p), "x": round(float(x), 2),
+                                           "y": round(float(y), 2)}}))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("obsmat", type=Path)
+    ap.add_argument("out", type=Path, help="the .ndjson file to write (its folder must exist)")
+    ap.add_argument("--seed", type=int, default=0, help="the draw of the static scenes kept")
+    args = ap.parse_args(argv)
+    try:
+        rows = read_obsmat(args.obsmat)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    step = frame_step(rows)
+    try:
+        rows = on_one_grid(rows, step)
+    except ValueError as exc:
+        print(f"error: {args.obsmat}: {exc}", file=sys.stderr)
+        return 2
+    found = scenes(rows, step, args.seed)
+    write_ndjson(rows, found, args.out)
+    static = sum(tag == 1 for *_, tag in found)
+    print(f"{args.out}: {len(found)} scenes ({static} static kept), {len(rows)} rows, frame step {step}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
