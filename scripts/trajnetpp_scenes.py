@@ -23,11 +23,12 @@ Scenes, frame steps and metrics then go through ``unihumotion convert trajnetpp`
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from unihumotion.export import TrajnetScene, write_ndjson
 
 OBS, PRED, CHUNK_STRIDE = 9, 12, 2
 STATIC_M, STATIC_ACCEPT = 1.0, 0.1
@@ -77,14 +78,11 @@ def scenes(rows: np.ndarray, step: int, seed: int = 0) -> list[tuple[int, int, i
     return out
 
 
-def write_ndjson(rows: np.ndarray, scene_list: list[tuple[int, int, int, int]], path: Path) -> None:
-    """Scene records first, then every track row by frame, as Trajnet++'s files are laid out."""
-    lines = [json.dumps({"scene": {"id": i, "p": p, "s": s, "e": e, "fps": FPS, "tag": [tag, []]}})
-             for i, (p, s, e, tag) in enumerate(scene_list)]
-    for f, p, x, y in rows[np.lexsort((rows[:, 1], rows[:, 0]))]:
-        lines.append(json.dumps({"track": {"f": int(f), "p": int(p), "x": round(float(x), 2),
-                                           "y": round(float(y), 2)}}))
-    path.write_text("\n".join(lines) + "\n")
+def write(rows: np.ndarray, scene_list: list[tuple[int, int, int, int]], path: Path) -> None:
+    """Scene records first, then every track row by frame (x, y to the centimetre), as Trajnet++'s files are."""
+    records = [TrajnetScene(i, p, s, e, FPS, tag) for i, (p, s, e, tag) in enumerate(scene_list)]
+    x, y = (np.array([round(float(v), 2) for v in rows[:, c]]) for c in (2, 3))
+    write_ndjson(path, rows[:, 0].astype(np.int64), rows[:, 1].astype(np.int64), x, y, records)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -105,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.obsmat}: {exc}", file=sys.stderr)
         return 2
     found = scenes(rows, step, args.seed)
-    write_ndjson(rows, found, args.out)
+    write(rows, found, args.out)
     static = sum(tag == 1 for *_, tag in found)
     print(f"{args.out}: {len(found)} scenes ({static} static kept), {len(rows)} rows, frame step {step}")
     return 0
