@@ -28,7 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from unihumotion.errors import UnihumotionError
 from unihumotion.export import TrajnetScene, write_ndjson
+from unihumotion.rawio import read_numeric_table
 
 OBS, PRED, CHUNK_STRIDE = 9, 12, 2
 STATIC_M, STATIC_ACCEPT = 1.0, 0.1
@@ -36,10 +38,9 @@ FPS = 2.5
 
 
 def read_obsmat(path: Path) -> np.ndarray:
-    """(R, 4) float64 rows of frame, ped, x, y from an obsmat file (``frame ped pos_x pos_z pos_y v_x v_z v_y``)."""
-    rows = np.loadtxt(path, ndmin=2)
-    if rows.shape[1] != 8:
-        raise ValueError(f"{path}: an obsmat row has 8 columns, this file has {rows.shape[1]}")
+    """(R, 4) float64 rows of frame, ped, x, y from an obsmat file (``frame ped pos_x pos_z pos_y v_x v_z v_y``);
+    a bad line is one :class:`~unihumotion.errors.FormatError` naming the file and the line."""
+    rows, _ = read_numeric_table(path, 8)
     return rows[:, [0, 1, 2, 4]]
 
 
@@ -88,12 +89,12 @@ def write(rows: np.ndarray, scene_list: list[tuple[int, int, int, int]], path: P
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("obsmat", type=Path)
-    ap.add_argument("out", type=Path, help="the .ndjson file to write (its folder must exist)")
+    ap.add_argument("out", type=Path, help="the .ndjson file to write")
     ap.add_argument("--seed", type=int, default=0, help="the draw of the static scenes kept")
     args = ap.parse_args(argv)
     try:
         rows = read_obsmat(args.obsmat)
-    except (OSError, ValueError) as exc:
+    except (OSError, UnihumotionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     step = frame_step(rows)
@@ -103,7 +104,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.obsmat}: {exc}", file=sys.stderr)
         return 2
     found = scenes(rows, step, args.seed)
-    write(rows, found, args.out)
+    try:
+        write(rows, found, args.out)
+    except (OSError, UnihumotionError) as exc:
+        print(f"error: {args.out}: {exc}", file=sys.stderr)
+        return 2
     static = sum(tag == 1 for *_, tag in found)
     print(f"{args.out}: {len(found)} scenes ({static} static kept), {len(rows)} rows, frame step {step}")
     return 0

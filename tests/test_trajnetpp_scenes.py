@@ -70,12 +70,16 @@ def test_scenes_follow_trajnetpp_rules_and_convert(tmp_path: Path) -> None:
     assert len(ws) == len(scenes)
 
 
-def test_a_track_across_a_phase_shift_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     mod = _script()
     path = tmp_path / "obsmat.txt"
     path.write_text("".join(f"{f}.0 1.0 {k}.0 0.0 0.0 0.0 0.0 0.0\n" for k, f in enumerate([0, 6, 12, 21, 27])))
     assert mod.main([str(path), str(tmp_path / "x.ndjson")]) == 2
     assert "pedestrian 1's track changes its annotation phase" in capsys.readouterr().err
+    assert not (tmp_path / "x.ndjson").exists()
+    path.write_text("0.0 1.0 0.0 0.0 0.0 0.0 0.0 0.0\n6.0 1.0 0.5\n")
+    assert mod.main([str(path), str(tmp_path / "x.ndjson")]) == 2
+    assert capsys.readouterr().err == f"error: {path}:2: expected 8 columns, found 3\n"
     assert not (tmp_path / "x.ndjson").exists()
 
 
