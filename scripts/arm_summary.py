@@ -58,6 +58,8 @@ def pooled(dirs: list[Path], task: str, metrics: list[str]) -> dict:
 def main() -> None:
     args = sys.argv[1:]
     if args and args[0] == "--pool":
+        if len(args) < 4 or "--metrics" not in args[3:]:
+            raise SystemExit("usage: arm_summary.py --pool OUT.json TASK DIR... --metrics METRIC...")
         out, task, rest = Path(args[1]), args[2], args[3:]
         cut = rest.index("--metrics")
         res = pooled([Path(d) for d in rest[:cut]], task, rest[cut + 1:])

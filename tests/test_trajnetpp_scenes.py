@@ -53,11 +53,10 @@ def test_scenes_follow_trajnetpp_rules_and_convert(tmp_path: Path) -> None:
     by_ped = {p: [(s["s"], s["e"], s["tag"][0]) for s in scenes if s["p"] == p] for p in (1, 2, 3, 4)}
     # 30 samples, 21 a scene, every 2 samples: starts 0, 2, 4, 6, 8; moving, so not categorised (0)
     assert by_ped[1] == [(780 + 12 * j, 780 + 12 * j + 120, 0) for j in range(5)]
-    # standing: static; with seed 0 the draw keeps none of its 3 scenes, and every seed keeps a subset
-    static = mod.scenes(mod.on_one_grid(mod.read_obsmat(tmp_path / "obsmat.txt"), 6), 6, seed=0)
-    assert {tag for p, *_, tag in static if p == 2} <= {1}
-    kept = [sum(p == 2 for p, *_ in mod.scenes(mod.on_one_grid(mod.read_obsmat(tmp_path / "obsmat.txt"), 6), 6,
-                                                 seed=s)) for s in range(60)]
+    # standing: static (type 1); the seed-0 draw keeps one of its 3 scenes, and over seeds about 1 in 10
+    assert by_ped[2] == [(804, 924, 1)]
+    rows = mod.on_one_grid(mod.read_obsmat(tmp_path / "obsmat.txt"), 6)
+    kept = [sum(p == 2 for p, *_ in mod.scenes(rows, 6, seed=s)) for s in range(60)]
     assert max(kept) <= 3 and 0 < np.mean(kept) / 3 < 0.3
     # the shifted part is moved back by its 3 frames onto the first part's grid
     assert by_ped[3] == [(3000 + 12 * j, 3000 + 12 * j + 120, 0) for j in range(2)]
