@@ -211,9 +211,6 @@ class TrainConfig:
     # trajectory head as the mean of the checkpoint's K modes (the head is linear, so it predicts the mean of the
     # K trajectories) and any other head at random; "random" starts every such head at random
     init_heads: str = "mode_mean"
-    # the model's modules, by name prefix ("cmt", "time_emb", "cmt.0", ...), whose weights do not train: a
-    # fine-tuning that keeps part of its --init weights as they are; empty: every weight trains
-    frozen: list[str] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -383,8 +380,6 @@ def _train_checks(t: TrainConfig, m: ModelConfig) -> list[tuple[bool, str]]:
         (t.subset >= 0 and t.subset_seed >= 0, "train.subset and train.subset_seed must be >= 0"),
         (0.0 <= t.holdout < 1.0, "train.holdout must be in [0, 1)"),
         (t.init_heads in INIT_HEADS, f"train.init_heads must be one of {', '.join(INIT_HEADS)}"),
-        (all(isinstance(p, str) and p.strip(".") == p and p for p in t.frozen),
-         "train.frozen names modules by prefix: non-empty names without a leading or trailing dot"),
     ]
 
 

@@ -86,31 +86,6 @@ def test_one_mode_head_starts_as_the_mean_of_the_pretrained_modes(trajnet_out: P
     assert any("traj_head: the mean of the checkpoint's 6 modes" in x for x in lines), lines
 
 
-def test_frozen_modules_keep_their_init_weights(trajnet_out: Path, tmp_path: Path) -> None:
-    quiet = {"progress": False, "log": lambda *_: None}
-    train(trajnet_out, _cfg(), tmp_path / "pre", max_steps=2, **quiet)
-    cfg = _cfg()
-    cfg.train.frozen = ["time_emb", "cmt"]
-    lines: list[str] = []
-    train(trajnet_out, cfg, tmp_path / "ft", init=tmp_path / "pre" / "last.pt", max_steps=3, progress=False,
-          log=lines.append)
-    pre, ft = load_checkpoint(tmp_path / "pre" / "last.pt")["model"], load_checkpoint(tmp_path / "ft" / "last.pt")
-    assert ft["step"] == 3 and ft["config"]["train"]["frozen"] == ["time_emb", "cmt"]
-    for k, v in pre.items():  # the frozen modules exactly as loaded; the social layers and the head trained
-        if k.startswith(("time_emb.", "cmt.")):
-            assert torch.equal(v, ft["model"][k]), k
-        elif k.startswith(("social.", "traj_head.")):
-            assert not torch.equal(v, ft["model"][k]), k
-    frozen = sum(v.numel() for k, v in pre.items() if k.startswith(("time_emb.", "cmt.")))
-    assert any(f"({frozen:,} more frozen, train.frozen)" in x for x in lines), lines
-    cfg.train.frozen = ["cmt.9"]  # tiny has one CMT layer
-    with pytest.raises(ConfigError, match=r"train.frozen: no weight of this model is in 'cmt.9'; its modules: .*cmt"):
-        train(trajnet_out, cfg, tmp_path / "bad", max_steps=1, **quiet)
-    cfg.train.frozen = [".cmt"]
-    with pytest.raises(ConfigError, match="train.frozen names modules by prefix"):
-        cfg.validate()
-
-
 def test_resume_gives_the_same_weights(trajnet_out: Path, tmp_path: Path) -> None:
     cfg = _cfg()
     cfg.mask.enabled = True  # masks are random: resume must replay them

@@ -42,8 +42,7 @@ LATER_FIELDS = {("model", "pose_history_knots"): 0, ("train", "mirror"): False,
                 ("model", "pose_retrieval"): False, ("model", "predict_traj"): True,
                 ("train", "ema_decay"): 0.0, ("train", "members"): 1,
                 ("model", "neighbour_queries"): True, ("train", "holdout"): 0.0,
-                ("train", "init_heads"): "random", ("train", "every_agent_loss"): 0.0,
-                ("train", "frozen"): []}
+                ("train", "init_heads"): "random", ("train", "every_agent_loss"): 0.0}
 
 
 # config fields that change only how a trained model predicts: left out of a training's key (its checkpoint is

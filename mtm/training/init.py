@@ -52,19 +52,3 @@ def mode_mean_head(state: dict[str, torch.Tensor], own: dict[str, torch.Tensor])
         return {}
     k, d = w.shape[0] // 2, w.shape[1]
     return {"traj_head.weight": w.view(k, 2, d).mean(0), "traj_head.bias": b.view(k, 2).mean(0)}
-
-
-def freeze(model: torch.nn.Module, prefixes: list[str], where: str = "train.frozen") -> int:
-    """Stop the weights of the modules named by ``prefixes`` (``train.frozen``: "cmt" is every CMT layer, "cmt.0"
-    the first) from training; returns how many tensors were frozen. A prefix that names no weight of this model is
-    refused with one line listing the model's top-level modules."""
-    params = dict(model.named_parameters())
-    for p in prefixes:
-        hit = [n for n in params if n == p or n.startswith(p + ".")]
-        if not hit:
-            tops = sorted({n.split(".")[0] for n in params})
-            raise ConfigError(f"train.frozen: no weight of this model is in {p!r}; its modules: {', '.join(tops)}",
-                              where)
-        for n in hit:
-            params[n].requires_grad_(False)
-    return sum(1 for v in params.values() if not v.requires_grad)

@@ -32,7 +32,7 @@ from ..model import MultiTransmotion
 from ..model.losses import compute_loss
 from ..model.sizing import check_fits_memory
 from ..outputs import check_writable_folder, writing
-from .init import freeze, load_init
+from .init import load_init
 
 RESUME_KEYS = ("optimizer", "step", "epoch", "pos", "best_val", "total_steps", "rng", "datasets", "setting")
 
@@ -194,7 +194,6 @@ class _Run:
         self.cfg, self.t, self.model, self.data, self.out = cfg, cfg.train, model, data, out
         self.rank, self.world, self.device = dist_
         t = self.t
-        freeze(model, t.frozen)  # frozen weights get no gradient, so Adam leaves them (and its state keeps its layout)
         self.opt = torch.optim.Adam(model.parameters(), lr=t.lr)
         # the weight average that checkpoints and validation use (train.ema_decay > 0); None without one
         self.ema = copy.deepcopy(model).requires_grad_(False) if t.ema_decay > 0 else None
@@ -262,9 +261,7 @@ class _Run:
         if fresh:
             with writing(self.out / "metrics.jsonl"):
                 (self.out / "metrics.jsonl").write_text("")
-            frozen = sum(p.numel() for p in self.model.parameters() if not p.requires_grad)
-            log(f"training {self.model.num_params() - frozen:,} parameters"
-                + (f" ({frozen:,} more frozen, train.frozen)" if frozen else "") + " on "
+            log(f"training {self.model.num_params():,} parameters on "
                 f"{', '.join(s.name + f' ({len(s)})' for s in self.data.sources)}; {len(self.plan)} steps/epoch, "
                 f"{self.total} steps, world {self.world}, device {self.device}")
 
