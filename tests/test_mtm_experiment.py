@@ -400,6 +400,21 @@ def test_report_tables_spread_floor_references_and_claims(tmp_path: Path) -> Non
     assert "e.t.a.n10.s0/result.json: cannot read a run result" in line
 
 
+def test_report_names_the_weights_a_task_started_from(tmp_path: Path) -> None:
+    """Shipped weights by name with their model card; a checkpoint file by its path, with no card."""
+    for i, weights in enumerate(["pretrained", "results/pretrain/last.pt"]):
+        run = tmp_path / f"runs{i}" / "e.t.a.n10.s0"
+        run.mkdir(parents=True)
+        run.joinpath("result.json").write_text(json.dumps({
+            "experiment": "e", "task": "t", "variant": "a", "model": "mtm", "n": 10, "seed": 0, "ade": 1.0,
+            "fde": 2.0, "steps": 10, "minutes": 0.5, "samples": 7, "dataset": "trajnetpp", "setting": "trajnetpp",
+            "test_split": "test", "recipe": {"tables": _recipe_tables()},
+            "pretrain": {"weights": weights, "steps": 3500}}))
+        md = write_report([run.parent], tmp_path / f"rep{i}")[0].read_text()
+        assert ("Starts from the shipped weights `pretrained` (3,500 pre-training steps; mtm/weights/pretrained.md)."
+                if i == 0 else "Starts from the checkpoint `results/pretrain/last.pt` (3,500 pre-training steps).") in md
+
+
 def test_a_config_field_added_later_keeps_the_keys_of_earlier_results() -> None:
     """Fields in LATER_FIELDS are keyed only when not at the value the recorded results had, so adding an option
     (or changing a default) does not orphan those results; INFERENCE_FIELDS are never keyed."""

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import ConfigError
+from ..shipped import shipped_weights
 from .recipe import BASELINE_MODELS, Recipe, Task, recipe_from_dict
 
 REF_STYLES = (":", "-.", (0, (1, 3)), (0, (5, 2, 1, 2, 1, 2)))  # published numbers, one line style each
@@ -116,6 +117,14 @@ class Group:
 
     def floor(self, metric: str) -> float | None:
         return self.value(self.spec.floor, None, metric)[0] if self.spec.floor else None
+
+
+def _weights_line(d: dict[str, Any]) -> str:
+    """Where a task's runs started: shipped weights by name (with their model card), or a checkpoint file."""
+    name = d["weights"]
+    if name in shipped_weights():
+        return f"\nStarts from the shipped weights `{name}` ({d['steps']:,} pre-training steps; mtm/weights/{name}.md)."
+    return f"\nStarts from the checkpoint `{name}` ({d['steps']:,} pre-training steps)."
 
 
 def _table(g: Group) -> list[str]:
@@ -323,8 +332,7 @@ def write_report(dirs: Sequence[str | Path], out: str | Path, command: str | Non
         pre = {json.dumps(r["pretrain"], sort_keys=True) for r in rs if r.get("pretrain")}
         for p in sorted(pre):
             d = json.loads(p)
-            md.append(f"\nStarts from the shipped weights `{d['weights']}` ({d['steps']:,} pre-training steps; "
-                      f"mtm/weights/{d['weights']}.md)." if d.get("weights") else
+            md.append(_weights_line(d) if d.get("weights") else
                       f"\nPre-training {d['name']} (train/pretrain-{d['name']}-{d['key']}): {d['steps']} steps, "
                       f"{d['minutes']:.1f} min.")
         claims = _claims(g)
