@@ -120,7 +120,7 @@ RAW/
         if obsmat:
             # frames are video frames annotated every `step` (with occasional phase shifts in seq_eth): keep
             # them at the video rate and let the resampler interpolate the off-grid samples
-            step = _frame_step(frame, ped)
+            step = annotation_step(frame, ped)
             f0 = int(frame.min())
             agents = tracks_from_points(ped, frame - f0, xy, "pedestrian", str(path), lines)
             return Sequence(self.name, ref.split, ref.name, OBSMAT_FPS * step, agents,
@@ -167,8 +167,8 @@ RAW/
             f"   {f:.7e}   {p:.7e}" + "".join(f"   {v:.7e}" for v in values) + "\n" for f, p, *values in recs))
 
 
-def _frame_step(frame: np.ndarray, ped: np.ndarray) -> int:
-    """The most common frame difference between consecutive samples of one pedestrian."""
+def annotation_step(frame: np.ndarray, ped: np.ndarray) -> int:
+    """The most common frame difference between consecutive samples of one pedestrian (1 when there is none)."""
     order = np.lexsort((frame, ped))
     f, p = frame[order], ped[order]
     d = np.diff(f)[p[1:] == p[:-1]]

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from unihumotion.converters.eth_ucy import annotation_step
 from unihumotion.errors import UnihumotionError
 from unihumotion.export import TrajnetScene, write_ndjson
 from unihumotion.rawio import read_numeric_table
@@ -42,13 +43,6 @@ def read_obsmat(path: Path) -> np.ndarray:
     a bad line is one :class:`~unihumotion.errors.FormatError` naming the file and the line."""
     rows, _ = read_numeric_table(path, 8)
     return rows[:, [0, 1, 2, 4]]
-
-
-def frame_step(rows: np.ndarray) -> int:
-    """The annotation step in video frames: the most common gap between a pedestrian's consecutive rows."""
-    gaps = np.concatenate([np.diff(np.sort(rows[rows[:, 1] == p, 0])) for p in np.unique(rows[:, 1])])
-    values, counts = np.unique(gaps.astype(np.int64), return_counts=True)
-    return int(values[np.argmax(counts)])
 
 
 def on_one_grid(rows: np.ndarray, step: int) -> np.ndarray:
@@ -97,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, UnihumotionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    step = frame_step(rows)
+    step = annotation_step(rows[:, 0].astype(np.int64), rows[:, 1].astype(np.int64))
     try:
         rows = on_one_grid(rows, step)
     except ValueError as exc:
